@@ -45,7 +45,23 @@ def _demo() -> tuple[Callable[[], type], Callable[[], Callable]]:
     return config, handler
 
 
+def _training(name: str) -> tuple[Callable[[], type], Callable[[], Callable]]:
+    def config():
+        from pglab.training import commands
+        return {"train": commands.Train, "eval": commands.Eval}[name]
+
+    def handler():
+        from pglab.training import commands
+        return {"train": commands.train, "eval": commands.evaluate_run}[name]
+
+    return config, handler
+
+
 TREE: dict[str, dict[str, Command] | Command] = {
+    "train": Command("Train a deep agent (ddpg, td3, sac, td3-ald) on a gymnasium env, one "
+                     "or several seeds.", *_training("train")),
+    "eval": Command("Evaluate a run directory's newest checkpoint (optionally record a video).",
+                    *_training("eval")),
     "theory": {
         "run": Command("Run one tabular method on a finite MDP (exact or sampled gradients).",
                        *_theory("run")),
@@ -84,7 +100,9 @@ def dispatch(argv: list[str]) -> int:
     err = Console(stderr=True)
     node: dict | Command = TREE
     prog = "pglab"
-    rest = list(argv)
+    # --debug anywhere: let errors raise with their traceback.
+    debug = "--debug" in argv
+    rest = [a for a in argv if a != "--debug"]
     while isinstance(node, dict):
         if not rest or rest[0] in ("-h", "--help"):
             _print_listing(prog, node, GROUP_SUMMARIES)
@@ -106,8 +124,14 @@ def dispatch(argv: list[str]) -> int:
     try:
         result = node.handler()(cfg)
     except ValueError as e:
+        if debug:
+            raise
         err.print(f"{prog}: error: {e}", highlight=False, markup=False)
+        err.print("(run with --debug for the traceback)", highlight=False, style="dim")
         return 2
+    except KeyboardInterrupt:
+        err.print(f"{prog}: interrupted; rerun the same command to resume", highlight=False)
+        return 130
     return int(result or 0)
 
 

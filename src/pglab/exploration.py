@@ -27,7 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 
 __all__ = ["GaussianActionNoise", "OrnsteinUhlenbeckNoise", "AdaptiveParamNoise",
-           "perturb_params", "is_layer_norm_path"]
+           "perturb_params", "is_layer_norm_path", "adapted_stddev", "action_distance"]
 
 # Bit generators whose state can be rebuilt by name; a closed list so a checkpoint cannot make
 # us instantiate an arbitrary attribute of np.random.
@@ -248,10 +248,9 @@ class AdaptiveParamNoise:
         """Update σ from a measured action distance and return the new σ."""
         if not np.isfinite(distance) or distance < 0:
             raise ValueError(f"distance must be finite and >= 0, got {distance!r}")
-        if distance > self.desired_action_stddev:
-            self.current_stddev /= self.adoption_coefficient
-        else:
-            self.current_stddev *= self.adoption_coefficient
+        self.current_stddev = float(adapted_stddev(self.current_stddev, distance,
+                                                   self.desired_action_stddev,
+                                                   self.adoption_coefficient))
         return self.current_stddev
 
     def state_dict(self) -> dict[str, float]:
@@ -270,6 +269,23 @@ class AdaptiveParamNoise:
             raise ValueError(f"current_stddev must be finite and > 0, got {cur!r}")
         self.__dict__.update(restored.__dict__)
         self.current_stddev = cur
+
+
+def adapted_stddev(stddev: Any, distance: Any, desired: Any, coefficient: Any) -> Any:
+    """Plappert et al.'s rule σ ← σ/α if d > δ else σ·α, for floats or (traced) jax arrays.
+
+    The one definition of the rule: `AdaptiveParamNoise.adapt` (host) and the agents'
+    jitted parameter-noise step both call it.
+    """
+    if isinstance(stddev, jax.Array) or isinstance(distance, jax.Array):
+        return jnp.where(distance > desired, stddev / coefficient, stddev * coefficient)
+    return stddev / coefficient if distance > desired else stddev * coefficient
+
+
+def action_distance(actions_a: jax.Array, actions_b: jax.Array) -> jax.Array:
+    """jnp twin of `AdaptiveParamNoise.distance`: sqrt(mean_batch ‖a − b‖² / dim)."""
+    return jnp.sqrt(jnp.mean(jnp.sum((actions_a - actions_b) ** 2, axis=-1)
+                             / actions_a.shape[-1]))
 
 
 _LN_NAME = re.compile(r"ln(\d+|_\w*)?")
@@ -318,7 +334,8 @@ def perturb_params(params: Any, key_or_rng: Any, stddev: float,
     References:
         Plappert, M. et al. (2017). Parameter Space Noise for Exploration. arXiv:1706.01905.
     """
-    if not np.isfinite(stddev) or stddev < 0:
+    # A traced σ (parameter noise adapted inside a jitted step) cannot be checked here.
+    if not isinstance(stddev, jax.Array) and (not np.isfinite(stddev) or stddev < 0):
         raise ValueError(f"stddev must be finite and >= 0, got {stddev!r}")
     if isinstance(key_or_rng, np.random.Generator):
         key = jax.random.PRNGKey(int(key_or_rng.integers(0, 2 ** 32)))

@@ -37,3 +37,34 @@ def status(description: str, quiet: bool = False) -> Iterator[Callable[[str], No
     console = Console(stderr=True)
     with console.status(description) as st:
         yield lambda text: st.update(f"{description}: {text}")
+
+
+@contextmanager
+def training_progress(description: str, total: int, start: int = 0, quiet: bool = False
+                      ) -> Iterator[Callable[..., None]]:
+    """Yield `update(done, **fields)` for a training run: steps, steps/s and free fields
+    (e.g. ``eval="1234.5"``) shown after the bar."""
+    if quiet:
+        yield lambda done, **fields: None
+        return
+    progress = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                        TextColumn("{task.fields[rate]}"), TextColumn("{task.fields[info]}"),
+                        TimeElapsedColumn(), TimeRemainingColumn(),
+                        console=Console(stderr=True), transient=True)
+    import time
+    with progress:
+        task = progress.add_task(description, total=total, completed=start, rate="", info="")
+        last = [start, time.perf_counter()]
+
+        def update(done: int, **fields: str) -> None:
+            now = time.perf_counter()
+            rate = None
+            if now - last[1] >= 1.0:
+                rate = f"{(done - last[0]) / (now - last[1]):,.0f} steps/s"
+                last[:] = [done, now]
+            extra = {"info": " ".join(f"{k} {v}" for k, v in fields.items())} if fields else {}
+            if rate is not None:
+                extra["rate"] = rate
+            progress.update(task, completed=done, **extra)
+
+        yield update

@@ -1,0 +1,79 @@
+"""Deep agents by name, and the TD3-ALD paper's five configurations as presets.
+
+`ALGORITHMS[name]` gives the default config of an algorithm and the function that builds
+its `Agent` from a config and the observation/action dimensions.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Callable, NamedTuple
+
+from pglab.agents.base import Agent
+from pglab.agents.sac import SACConfig, make_sac
+from pglab.agents.td3 import TD3Config, ddpg_config, make_td3, td3_ald_config
+
+
+class Algorithm(NamedTuple):
+    default_config: Callable[[], Any]
+    make: Callable[[Any, int, int], Agent]
+    summary: str
+
+
+ALGORITHMS: dict[str, Algorithm] = {
+    "ddpg": Algorithm(ddpg_config, make_td3, "DDPG as re-implemented in the TD3 paper"),
+    "td3": Algorithm(TD3Config, make_td3, "TD3 (Fujimoto et al. 2018)"),
+    "td3-ald": Algorithm(td3_ald_config, make_td3,
+                         "TD3 with the annealed preconditioned Langevin actor"),
+    "sac": Algorithm(SACConfig, make_sac, "SAC with learned temperature (Haarnoja et al. 2018b)"),
+}
+
+# Shared settings of the TD3-ALD paper's experiments (theory.md §10): (64, 64) tanh actor
+# and critics, critic Adam 1e-3, τ = 0.001, TD3's target noise, clip and delay; the actor
+# learning rate is TD3's 1e-3 with γ_rms = 0.99, δ = 1e-8 (the paper's main text is silent).
+_PAPER = dict(actor_hidden=(64, 64), critic_hidden=(64, 64), activation="tanh",
+              critic_lr=1e-3, actor_lr=1e-3, tau=0.001, rms_decay=0.99, rms_eps=1e-8)
+
+
+class Preset(NamedTuple):
+    algo: str
+    summary: str
+    overrides: dict
+
+
+PRESETS: dict[str, Preset] = {
+    "a": Preset("td3", "TD3 + Gaussian action noise, RMSProp actor",
+                dict(_PAPER, actor_optimizer="rmsprop", exploration="gaussian",
+                     exploration_sigma=0.1)),
+    "b": Preset("td3", "TD3 + adaptive parameter noise, RMSProp actor",
+                dict(_PAPER, actor_optimizer="rmsprop", exploration="param",
+                     exploration_sigma=0.2, param_noise_target=0.2)),
+    "c": Preset("td3-ald", "TD3-ALD without exploration noise",
+                dict(_PAPER, actor_optimizer="langevin", exploration="none", beta=1e-4)),
+    "d": Preset("td3-ald", "TD3-ALD + Gaussian action noise",
+                dict(_PAPER, actor_optimizer="langevin", exploration="gaussian",
+                     exploration_sigma=0.1, beta=1e-4)),
+    "e": Preset("td3-ald", "TD3-ALD + adaptive parameter noise",
+                dict(_PAPER, actor_optimizer="langevin", exploration="param",
+                     exploration_sigma=0.2, param_noise_target=0.2, beta=1e-4)),
+}
+
+
+def agent_config(algo: str, preset: str | None = None) -> Any:
+    """The default config of ``algo``, with ``preset``'s settings applied."""
+    if algo not in ALGORITHMS:
+        raise ValueError(f"unknown algorithm {algo!r}; choose one of {', '.join(ALGORITHMS)}")
+    cfg = ALGORITHMS[algo].default_config()
+    if preset is None:
+        return cfg
+    if preset not in PRESETS:
+        raise ValueError(f"unknown preset {preset!r}; choose one of {', '.join(PRESETS)}")
+    p = PRESETS[preset]
+    if p.algo != algo:
+        raise ValueError(f"preset {preset!r} ({p.summary}) is a {p.algo} configuration, not "
+                         f"{algo}; use --algo {p.algo} --preset {preset}")
+    return dataclasses.replace(cfg, **p.overrides)
+
+
+__all__ = ["Agent", "ALGORITHMS", "PRESETS", "agent_config", "TD3Config", "SACConfig",
+           "make_td3", "make_sac", "ddpg_config", "td3_ald_config"]

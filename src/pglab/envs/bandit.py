@@ -1,0 +1,630 @@
+"""The TD3-ALD paper's continuous-bandit illustration: action noise vs a Langevin actor.
+
+A one-step, one-dimensional continuous bandit whose reward r(a) has a broad, low local
+maximum and a narrow, high global one (a sum of Gaussian bumps). An actor a = θ (a single
+parameter) follows the deterministic policy gradient ∂r_w(a)/∂a|_{a=θ} of a small MLP
+critic r_w regressed on the (a, r(a)) pairs it has observed. Two ways to explore are
+compared with everything else — critic, replay buffer, step counts, actor step size and
+RMSProp preconditioner — shared:
+
+* ``"action-noise"`` (TD3's recipe): collect a = clip(θ + N(0, σ²)), update θ by RMSProp
+  on −r_w(θ). Exploration happens in the data; the actor itself is deterministic.
+* ``"langevin"`` (TD3-ALD): collect the unperturbed a = θ, update θ by RMSProp-
+  preconditioned SGLD (`pglab.optim.sgld.preconditioned_sgld`) on −r_w(θ), annealing
+  β_t = β t^(−0.25). Exploration happens in the actor's parameter.
+
+`optax.rmsprop` (ε inside the square root) is exactly the drift of preconditioned SGLD, so
+the strategies differ only in *where* the noise enters. Action noise only ever shows the
+critic the σ-neighbourhood of θ: once θ sits on the local maximum the critic has no data
+from the global bump and its gradient vanishes there. The Langevin actor's noise is scaled
+by C^(−1/2), which grows where the critic's gradient is small — on a flat or converged
+maximum — so θ itself leaves the basin, the critic sees the rest of the interval, and the
+drift (which RMSProp makes ≈ η per step whatever the slope) carries θ up the higher bump,
+where the narrower, steeper peak keeps the noise small.
+
+The environment is pure (deterministic, stateless, one step), so the study does not step
+`ContinuousBanditEnv` from Python: `reward_fn` *is* its step, and whole runs are one
+jitted `lax.scan`, vmapped over seeds (ARCHITECTURE.md, "Seeds are a batch axis"). The
+gymnasium env is there for the generic agents and loops (``pglab/ContinuousBandit-v0``).
+
+Everything is float32 explicitly: the test suite turns on jax's x64 mode globally.
+
+References:
+    Kamalaruban, Tekin, Rolland, Cevher, "Reinforcement Learning with Langevin Dynamics"
+    (TD3-ALD), §4 (continuous-bandit illustration), eqs. 5–7 and 12. Silver et al. (2014),
+    "Deterministic policy gradient algorithms", ICML. theory.md §10.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import io
+import math
+import numbers
+import os
+from pathlib import Path
+from typing import Any, NamedTuple, Sequence
+
+import flax.linen as nn
+import gymnasium as gym
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from gymnasium import spaces
+
+from pglab.io import atomic_write
+from pglab.optim.sgld import preconditioned_sgld
+
+__all__ = [
+    "ENV_ID", "DEFAULT_BUMPS", "STRATEGIES", "bump_reward", "ContinuousBanditEnv",
+    "BanditConfig", "Critic", "critic_value", "dpg_gradient", "run_bandit", "bandit_study",
+    "plot_bandit",
+]
+
+ENV_ID = "pglab/ContinuousBandit-v0"
+
+# (centre, height, width) of each Gaussian bump. The local bump is broad and centred left of
+# the middle, so from θ₀ = 0 the slope points left (r'(0) ≈ −0.56 while the global bump
+# contributes ~1e-8): a greedy actor climbs the local peak. The global bump is twice as
+# high but 3x narrower and 1.1 away, far outside a σ = 0.1 action-noise neighbourhood.
+DEFAULT_BUMPS: tuple[tuple[float, float, float], ...] = ((-0.5, 0.5, 0.3), (0.6, 1.0, 0.1))
+
+STRATEGIES = ("action-noise", "langevin")
+
+
+# ---------------------------------------------------------------------------------------
+# the reward landscape
+
+
+def _check_bumps(bumps: Any) -> tuple[tuple[float, float, float], ...]:
+    try:
+        out = tuple((float(c), float(h), float(w)) for c, h, w in bumps)
+    except (TypeError, ValueError):
+        raise ValueError(f"bumps must be a sequence of (centre, height, width) triples, "
+                         f"got {bumps!r}") from None
+    if not out:
+        raise ValueError("bumps must hold at least one (centre, height, width) triple")
+    for c, h, w in out:
+        if not all(math.isfinite(x) for x in (c, h, w)) or h <= 0 or w <= 0:
+            raise ValueError(f"bumps: each triple needs a finite centre and height > 0, "
+                             f"width > 0, got {(c, h, w)!r}")
+    return out
+
+
+def bump_reward(a: Any, bumps: Sequence[tuple[float, float, float]] = DEFAULT_BUMPS) -> Any:
+    """r(a) = Σ_k h_k exp(−(a − c_k)² / (2 w_k²)), elementwise.
+
+    Args:
+        a: actions, any shape; a jax array (or tracer) is evaluated with `jax.numpy` in its
+            own dtype, anything else with numpy (float64 unless a float32 array is given).
+        bumps: (centre c_k, height h_k, width w_k) triples.
+
+    Returns:
+        Rewards of the shape of ``a``, a jax array for jax input and numpy otherwise.
+    """
+    if isinstance(a, jax.Array):
+        xp, a = jnp, a if jnp.issubdtype(a.dtype, jnp.floating) else a.astype(jnp.float32)
+    else:
+        xp, a = np, np.asarray(a, dtype=np.result_type(np.asarray(a).dtype, np.float32))
+    out = xp.zeros_like(a)
+    for c, h, w in bumps:
+        # Constants are Python floats, so they take the dtype of ``a`` (no float64 promotion).
+        out = out + h * xp.exp(-((a - c) ** 2) * (0.5 / (w * w)))
+    return out
+
+
+def _maxima(bumps, low: float, high: float) -> list[tuple[float, float]]:
+    """All local maxima (a, r(a)) of the bump sum on [low, high], boundaries included."""
+    from scipy.optimize import minimize_scalar
+
+    # Grid spacing well under the narrowest width, then a bounded 1-D refinement in each
+    # bracketing cell: exact to ~1e-10 even where overlapping bumps shift a peak off c_k.
+    w_min = min(w for _, _, w in bumps)
+    n = int(min(max(20 * (high - low) / w_min, 2001), 200_001))
+    grid = np.linspace(low, high, n)
+    r = bump_reward(grid, bumps)
+    found = []
+    for i in range(n):
+        left = r[i - 1] if i > 0 else -np.inf
+        right = r[i + 1] if i < n - 1 else -np.inf
+        if r[i] > left and r[i] >= right:
+            if 0 < i < n - 1:
+                res = minimize_scalar(lambda x: -float(bump_reward(x, bumps)),
+                                      bounds=(grid[i - 1], grid[i + 1]), method="bounded",
+                                      options={"xatol": 1e-12})
+                a = float(res.x)
+            else:
+                a = float(grid[i])
+            found.append((a, float(bump_reward(a, bumps))))
+    return found
+
+
+class ContinuousBanditEnv(gym.Env):
+    """A one-step continuous bandit with a multimodal reward (TD3-ALD paper §4).
+
+    Every episode is one step: the observation is the constant vector [0.], the action a
+    (clipped to [low, high]) earns r(a) = `bump_reward` (a, bumps), and the episode ends
+    (``terminated=True``). The reward is deterministic, so ``seed`` only seeds the action
+    space's sampler. ``info`` holds the clipped ``action`` and its ``regret`` r* − r(a).
+
+    Args:
+        low: lower end of the action interval.
+        high: upper end, > low.
+        bumps: (centre, height, width) triples of the Gaussian bumps; the default has a
+            broad local maximum near a = −0.5 (r = 0.5) and a narrow global one at
+            a = 0.6 (r = 1). Its maxima must be isolated: exactly one global one.
+        render_mode: only ``None`` (nothing to render).
+
+    Attributes:
+        global_max: (a*, r(a*)), the argmax of r on the interval and its value.
+        local_maxima: the other local maxima (a, r(a)), boundaries included, by action.
+
+    Raises:
+        ValueError: on an empty or non-finite interval, bad bumps, or a landscape whose two
+            highest maxima tie (no unique global maximum).
+
+    References:
+        Kamalaruban, Tekin, Rolland, Cevher, "Reinforcement Learning with Langevin
+        Dynamics", §4.
+    """
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, low: float = -1.0, high: float = 1.0,
+                 bumps: Sequence[tuple[float, float, float]] = DEFAULT_BUMPS,
+                 render_mode: str | None = None):
+        low, high = float(low), float(high)
+        if not (math.isfinite(low) and math.isfinite(high) and low < high):
+            raise ValueError(f"low and high must be finite with low < high, got {low}, {high}")
+        if render_mode is not None:
+            raise ValueError(f"render_mode must be None, got {render_mode!r}")
+        self.render_mode = render_mode
+        self.low, self.high = low, high
+        self.bumps = _check_bumps(bumps)
+        maxima = _maxima(self.bumps, low, high)
+        ranked = sorted(maxima, key=lambda m: -m[1])
+        if len(ranked) > 1 and ranked[0][1] - ranked[1][1] < 1e-9 * max(1.0, ranked[0][1]):
+            raise ValueError(f"bumps: the global maximum must be unique, got maxima {ranked}")
+        self.global_max: tuple[float, float] = ranked[0]
+        self.local_maxima: tuple[tuple[float, float], ...] = tuple(
+            m for m in maxima if m != self.global_max)
+        self.observation_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
+        self.action_space = spaces.Box(low, high, shape=(1,), dtype=np.float32)
+        self._obs = np.zeros(1, dtype=np.float32)
+
+    def reward_fn(self, a: Any) -> Any:
+        """r(a) on actions of any shape, numpy or jax (see `bump_reward`); no clipping."""
+        return bump_reward(a, self.bumps)
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        if seed is not None:
+            self.action_space.seed(seed)
+        return self._obs.copy(), {}
+
+    def step(self, action):
+        # Out-of-range actions are clipped rather than rejected, as MuJoCo envs do in effect.
+        a = float(np.clip(np.asarray(action, dtype=np.float64).reshape(-1)[0],
+                          self.low, self.high))
+        r = float(self.reward_fn(a))
+        return self._obs.copy(), r, True, False, {"action": a,
+                                                   "regret": self.global_max[1] - r}
+
+
+if ENV_ID not in gym.registry:  # re-imports (e.g. importlib.reload) must not re-register
+    gym.register(id=ENV_ID, entry_point="pglab.envs.bandit:ContinuousBanditEnv")
+
+
+# ---------------------------------------------------------------------------------------
+# configuration
+
+
+def _pos(name: str, v: Any) -> float:
+    if isinstance(v, bool) or not isinstance(v, numbers.Real) or not (
+            math.isfinite(float(v)) and float(v) > 0):
+        raise ValueError(f"{name} must be finite and > 0, got {v!r}")
+    return float(v)
+
+
+def _pos_int(name: str, v: Any) -> int:
+    if isinstance(v, bool) or not isinstance(v, numbers.Integral) or int(v) < 1:
+        raise ValueError(f"{name} must be an integer >= 1, got {v!r}")
+    return int(v)
+
+
+@dataclasses.dataclass(frozen=True)
+class BanditConfig:
+    """Settings of the continuous-bandit study; both strategies share all but σ and β.
+
+    The defaults are the ones the study reports (see `bandit_study`). The actor learning
+    rate, RMSProp decay and δ are those of the paper's RMSProp baselines (theory.md §10);
+    σ = 0.1 is TD3's exploration noise, and β = 3e-2 the Langevin temperature at t = 1.
+    """
+
+    steps: int = 3000
+    """Environment steps per run; one critic and one actor update per step."""
+    sigma: float = 0.1
+    """Action-noise standard deviation σ > 0 (strategy "action-noise" only)."""
+    beta: float = 3e-2
+    """Langevin temperature β > 0 at t = 1 (strategy "langevin" only)."""
+    anneal_r: float = 0.25
+    """Exponent r ∈ [0, 1] of the annealing β_t = β t^(−r) (the paper's 0.25)."""
+    lr: float = 3e-3
+    """Actor learning rate η > 0, RMSProp and preconditioned SGLD alike."""
+    rms_decay: float = 0.99
+    """RMSProp decay γ_rms ∈ [0, 1), both actor optimisers."""
+    eps: float = 1e-8
+    """δ ≥ 0 inside the RMSProp square root, both actor optimisers."""
+    critic_lr: float = 3e-3
+    """Adam learning rate > 0 of the critic."""
+    hidden: tuple[int, ...] = (32, 32)
+    """Hidden layer widths of the tanh MLP critic."""
+    buffer_size: int = 512
+    """Replay ring capacity ≥ 1 (most recent (a, r) pairs)."""
+    batch_size: int = 64
+    """Critic minibatch size ≥ 1, drawn uniformly from the filled part of the ring."""
+    theta0: float = 0.0
+    """Initial actor parameter θ₀ (the interval's centre by default), in [low, high]."""
+    tol: float = 0.1
+    """|a_final − a*| < tol counts as reaching the global maximum; tol > 0."""
+    low: float = -1.0
+    """Lower end of the action interval."""
+    high: float = 1.0
+    """Upper end of the action interval, > low."""
+    bumps: tuple[tuple[float, float, float], ...] = DEFAULT_BUMPS
+    """(centre, height, width) of the reward's Gaussian bumps (see `ContinuousBanditEnv`)."""
+
+    def __post_init__(self):
+        for name in ("steps", "buffer_size", "batch_size"):
+            object.__setattr__(self, name, _pos_int(name, getattr(self, name)))
+        for name in ("sigma", "beta", "lr", "critic_lr", "tol"):
+            object.__setattr__(self, name, _pos(name, getattr(self, name)))
+        r = self.anneal_r
+        if isinstance(r, bool) or not isinstance(r, numbers.Real) or not 0 <= float(r) <= 1:
+            raise ValueError(f"anneal_r must lie in [0, 1], got {r!r}")
+        d = self.rms_decay
+        if isinstance(d, bool) or not isinstance(d, numbers.Real) or not 0 <= float(d) < 1:
+            raise ValueError(f"rms_decay must lie in [0, 1), got {d!r}")
+        e = self.eps
+        if isinstance(e, bool) or not isinstance(e, numbers.Real) or not (
+                math.isfinite(float(e)) and float(e) >= 0):
+            raise ValueError(f"eps must be finite and >= 0, got {e!r}")
+        try:
+            hidden = tuple(int(h) for h in self.hidden)
+        except (TypeError, ValueError):
+            raise ValueError(f"hidden must be a sequence of widths >= 1, "
+                             f"got {self.hidden!r}") from None
+        if not hidden or min(hidden) < 1:
+            raise ValueError(f"hidden must be a non-empty sequence of widths >= 1, "
+                             f"got {self.hidden!r}")
+        object.__setattr__(self, "hidden", hidden)
+        object.__setattr__(self, "bumps", _check_bumps(self.bumps))
+        low, high = float(self.low), float(self.high)
+        if not (math.isfinite(low) and math.isfinite(high) and low < high):
+            raise ValueError(f"low and high must be finite with low < high, "
+                             f"got {self.low!r}, {self.high!r}")
+        t0 = float(self.theta0)
+        if not low <= t0 <= high:
+            raise ValueError(f"theta0 must lie in [low, high] = [{low}, {high}], got {t0!r}")
+        for name, v in (("anneal_r", float(r)), ("rms_decay", float(d)), ("eps", float(e)),
+                        ("low", low), ("high", high), ("theta0", t0)):
+            object.__setattr__(self, name, v)
+
+    def env(self) -> ContinuousBanditEnv:
+        """The `ContinuousBanditEnv` with this config's interval and bumps."""
+        return ContinuousBanditEnv(self.low, self.high, self.bumps)
+
+
+# ---------------------------------------------------------------------------------------
+# critic and deterministic policy gradient
+
+
+class Critic(nn.Module):
+    """r_w(a): a tanh MLP from a scalar action to a scalar reward estimate (float32)."""
+
+    hidden: tuple[int, ...] = (32, 32)
+
+    @nn.compact
+    def __call__(self, a: jax.Array) -> jax.Array:
+        """Args: a: actions [B]. Returns: r_w(a), [B]."""
+        x = a.astype(jnp.float32)[..., None]
+        for width in self.hidden:
+            x = nn.tanh(nn.Dense(width, dtype=jnp.float32, param_dtype=jnp.float32)(x))
+        return nn.Dense(1, dtype=jnp.float32, param_dtype=jnp.float32)(x)[..., 0]
+
+
+def critic_value(params: Any, a: jax.Array, hidden: tuple[int, ...] = (32, 32)) -> jax.Array:
+    """r_w(a) for actions ``a`` of shape [B] (or a scalar, returning a scalar)."""
+    a = jnp.asarray(a, jnp.float32)
+    return Critic(tuple(hidden)).apply(params, a.reshape(-1)).reshape(a.shape)
+
+
+def dpg_gradient(params: Any, theta: jax.Array, hidden: tuple[int, ...] = (32, 32)) -> jax.Array:
+    """The deterministic policy gradient ∂r_w(a)/∂a at a = θ (μ_θ = θ, so ∇_θ μ_θ = 1).
+
+    Args:
+        params: critic parameters.
+        theta: actor parameters, any shape (elementwise).
+        hidden: the critic's hidden widths.
+
+    Returns:
+        dr_w/da evaluated at each θ, the shape of ``theta``, float32.
+
+    References:
+        Silver et al. (2014), eq. 6; TD3-ALD paper eq. 3.
+    """
+    theta = jnp.asarray(theta, jnp.float32)
+    grad = jax.vmap(jax.grad(lambda a: critic_value(params, a, hidden)))
+    return grad(theta.reshape(-1)).reshape(theta.shape)
+
+
+# ---------------------------------------------------------------------------------------
+# one run as a pure scan
+
+
+class _State(NamedTuple):
+    theta: jax.Array           # [] float32, the actor parameter = the action
+    actor_opt: Any             # RMSProp or preconditioned-SGLD state
+    critic: Any                # critic parameters
+    critic_opt: Any            # Adam state
+    buf_a: jax.Array           # [N] float32 ring of collected actions
+    buf_r: jax.Array           # [N] float32 their rewards
+    count: jax.Array           # [] int32, transitions stored so far
+    key: jax.Array             # typed PRNG key for action noise and minibatches
+
+
+def _actor_optimiser(cfg: BanditConfig, strategy: str) -> optax.GradientTransformation:
+    if strategy == "action-noise":
+        return optax.rmsprop(cfg.lr, decay=cfg.rms_decay, eps=cfg.eps, eps_in_sqrt=True)
+    return preconditioned_sgld(cfg.lr, cfg.beta, anneal_r=cfg.anneal_r,
+                               rms_decay=cfg.rms_decay, eps=cfg.eps)
+
+
+def _init(cfg: BanditConfig, strategy: str, key: jax.Array) -> _State:
+    k_critic, k_sgld, k_run = jax.random.split(key, 3)
+    theta = jnp.asarray(cfg.theta0, jnp.float32)
+    critic = Critic(cfg.hidden).init(k_critic, jnp.zeros([1], jnp.float32))
+    actor_opt = _actor_optimiser(cfg, strategy).init(theta)
+    if strategy == "langevin":
+        # One seed = one key for everything: the SGLD noise key is derived from it.
+        actor_opt = actor_opt._replace(key=k_sgld)
+    n = cfg.buffer_size
+    return _State(theta, actor_opt, critic, optax.adam(cfg.critic_lr).init(critic),
+                  jnp.zeros([n], jnp.float32), jnp.zeros([n], jnp.float32),
+                  jnp.zeros([], jnp.int32), k_run)
+
+
+def _step(cfg: BanditConfig, strategy: str, state: _State, _: Any):
+    """Collect one (a, r(a)), update the critic once (Adam, MSE), then the actor once."""
+    k_noise, k_batch, key = jax.random.split(state.key, 3)
+    low, high = jnp.float32(cfg.low), jnp.float32(cfg.high)
+    if strategy == "action-noise":
+        noise = jnp.float32(cfg.sigma) * jax.random.normal(k_noise, (), jnp.float32)
+        a = jnp.clip(state.theta + noise, low, high)
+    else:
+        a = state.theta  # TD3-ALD explores through the actor's update, not the data
+    r = bump_reward(a, cfg.bumps)
+    n = cfg.buffer_size
+    slot = state.count % n
+    buf_a, buf_r = state.buf_a.at[slot].set(a), state.buf_r.at[slot].set(r)
+    count = state.count + 1
+
+    idx = jax.random.randint(k_batch, (cfg.batch_size,), 0, jnp.minimum(count, n))
+
+    def critic_loss(w):
+        return jnp.mean((critic_value(w, buf_a[idx], cfg.hidden) - buf_r[idx]) ** 2)
+
+    c_grad = jax.grad(critic_loss)(state.critic)
+    c_upd, critic_opt = optax.adam(cfg.critic_lr).update(c_grad, state.critic_opt)
+    critic = optax.apply_updates(state.critic, c_upd)
+
+    # The actor maximises r_w(θ): optax minimises, so it is handed −∂r_w/∂a (theory.md §10).
+    g = -dpg_gradient(critic, state.theta, cfg.hidden)
+    a_upd, actor_opt = _actor_optimiser(cfg, strategy).update(g, state.actor_opt, state.theta)
+    # Projection onto the interval keeps a = θ a valid action; a clip inside r_w(clip(θ))
+    # would instead zero the gradient and strand θ outside.
+    theta = jnp.clip(optax.apply_updates(state.theta, a_upd), low, high).astype(jnp.float32)
+    new = _State(theta, actor_opt, critic, critic_opt, buf_a, buf_r, count, key)
+    return new, (theta, a, r)
+
+
+@functools.lru_cache(maxsize=32)
+def _compiled(cfg: BanditConfig, strategy: str):
+    """A jitted function: keys [S] → (θ trajectory [S, T+1], actions [S, T], rewards [S, T])."""
+
+    def one(key):
+        state = _init(cfg, strategy, key)
+        _, (theta, a, r) = jax.lax.scan(functools.partial(_step, cfg, strategy), state,
+                                        None, length=cfg.steps)
+        return jnp.concatenate([state.theta[None], theta]), a, r
+
+    return jax.jit(jax.vmap(one))
+
+
+def _simulate(cfg: BanditConfig, strategy: str, seeds: Sequence[int]) -> dict[str, Any]:
+    if strategy not in STRATEGIES:
+        raise ValueError(f"strategy must be one of {STRATEGIES}, got {strategy!r}")
+    seeds = np.asarray(seeds)
+    if seeds.ndim != 1 or seeds.size == 0 or not np.issubdtype(seeds.dtype, np.integer) \
+            or seeds.min() < 0 or seeds.max() >= 2 ** 32:
+        raise ValueError(f"seeds must be a non-empty 1-D sequence of ints in [0, 2**32), "
+                         f"got {seeds!r}")
+    keys = jax.vmap(jax.random.key)(jnp.asarray(seeds, jnp.uint32))
+    theta, a, r = jax.device_get(_compiled(cfg, strategy)(keys))
+    a_star, r_star = cfg.env().global_max
+    final = theta[:, -1].astype(np.float32)
+    return {
+        "seeds": seeds.astype(np.int64),
+        "theta": theta.astype(np.float32),
+        "actions": a.astype(np.float32),
+        "rewards": r.astype(np.float32),
+        "final_action": final,
+        "final_reward": bump_reward(final.astype(np.float64), cfg.bumps),
+        "reached_global": np.abs(final.astype(np.float64) - a_star) < cfg.tol,
+    }
+
+
+def _config(config: BanditConfig | None, overrides: dict[str, Any]) -> BanditConfig:
+    base = BanditConfig() if config is None else config
+    fields = {f.name for f in dataclasses.fields(BanditConfig)}
+    unknown = sorted(set(overrides) - fields)
+    if unknown:
+        raise ValueError(f"unknown BanditConfig field(s) {unknown}; valid: {sorted(fields)}")
+    return dataclasses.replace(base, **overrides)
+
+
+def run_bandit(strategy: str, seed: int, config: BanditConfig | None = None,
+               **overrides: Any) -> dict[str, Any]:
+    """One run of the continuous-bandit illustration.
+
+    Args:
+        strategy: ``"action-noise"`` (collect θ + N(0, σ²), RMSProp actor) or
+            ``"langevin"`` (collect θ, preconditioned-SGLD actor with β_t = β t^(−r)).
+        seed: int in [0, 2**32); seeds the critic's initialisation, the action noise or
+            the SGLD noise, and the minibatches.
+        config: base settings (default `BanditConfig()`).
+        **overrides: `BanditConfig` fields to replace, e.g. ``steps=1000, sigma=0.2``.
+
+    Returns:
+        A dict with ``strategy``, ``seed``, ``theta`` (θ_0 … θ_T, numpy float32 [T+1]),
+        ``actions`` and ``rewards`` (the collected pairs, [T]), ``final_action`` (θ_T),
+        ``final_reward`` (r(θ_T)), ``reached_global`` (|θ_T − a*| < tol), ``a_star``,
+        ``r_star`` and ``config`` (the resolved settings as a dict).
+
+    Raises:
+        ValueError: on an unknown strategy, a bad seed or an invalid setting.
+
+    References:
+        Kamalaruban, Tekin, Rolland, Cevher, "Reinforcement Learning with Langevin
+        Dynamics", §4 and eq. 12.
+    """
+    cfg = _config(config, overrides)
+    out = _simulate(cfg, strategy, [seed])
+    a_star, r_star = cfg.env().global_max
+    return {
+        "strategy": strategy, "seed": int(seed),
+        "theta": out["theta"][0], "actions": out["actions"][0], "rewards": out["rewards"][0],
+        "final_action": float(out["final_action"][0]),
+        "final_reward": float(out["final_reward"][0]),
+        "reached_global": bool(out["reached_global"][0]),
+        "a_star": a_star, "r_star": r_star, "config": dataclasses.asdict(cfg),
+    }
+
+
+def bandit_study(seeds: Sequence[int] | int = 20, config: BanditConfig | None = None,
+                 strategies: Sequence[str] = STRATEGIES, **overrides: Any) -> dict[str, Any]:
+    """Both strategies over the same seeds, each one compiled program vmapped over seeds.
+
+    With the defaults (steps = 3000, σ = 0.1, β = 3e-2, η = 3e-3, landscape
+    `DEFAULT_BUMPS`) the Langevin actor ends on the global maximum in most seeds and the
+    action-noise actor on the local one in nearly all; see the module docstring for why.
+
+    Args:
+        seeds: the seeds, or an int n meaning ``range(n)``; the same seeds serve every
+            strategy (as in the paper's protocol).
+        config: base settings (default `BanditConfig()`).
+        strategies: which of `STRATEGIES` to run.
+        **overrides: `BanditConfig` fields to replace.
+
+    Returns:
+        A dict with ``config`` (resolved settings), ``seeds`` [S], ``a_star``, ``r_star``,
+        ``local_maxima`` (list of (a, r)), ``landscape`` (``a`` and ``r`` on a grid, for
+        plotting) and ``results``: strategy → dict of ``theta`` [S, T+1], ``actions``,
+        ``rewards`` [S, T], ``final_action`` [S], ``final_reward`` [S], ``reached_global``
+        [S] bool and ``hit_rate`` (fraction of seeds reaching the global maximum).
+
+    Raises:
+        ValueError: on an unknown strategy, bad seeds or an invalid setting.
+
+    References:
+        Kamalaruban, Tekin, Rolland, Cevher, "Reinforcement Learning with Langevin
+        Dynamics", §4.
+    """
+    cfg = _config(config, overrides)
+    if isinstance(seeds, numbers.Integral) and not isinstance(seeds, bool):
+        seeds = list(range(_pos_int("seeds", seeds)))
+    strategies = tuple(strategies)
+    bad = [s for s in strategies if s not in STRATEGIES]
+    if not strategies or bad:
+        raise ValueError(f"strategies must be a non-empty subset of {STRATEGIES}, "
+                         f"got {strategies!r}")
+    env = cfg.env()
+    results = {}
+    for s in strategies:
+        out = _simulate(cfg, s, seeds)
+        out["hit_rate"] = float(np.mean(out["reached_global"]))
+        results[s] = out
+    grid = np.linspace(cfg.low, cfg.high, 801)
+    return {
+        "config": dataclasses.asdict(cfg), "seeds": np.asarray(seeds, dtype=np.int64),
+        "a_star": env.global_max[0], "r_star": env.global_max[1],
+        "local_maxima": list(env.local_maxima),
+        "landscape": {"a": grid, "r": env.reward_fn(grid)},
+        "results": results,
+    }
+
+
+# ---------------------------------------------------------------------------------------
+# figure
+
+_COLOURS = {"action-noise": "tab:orange", "langevin": "tab:blue"}
+_LABELS = {"action-noise": "action noise + RMSProp", "langevin": "Langevin (pSGLD)"}
+
+
+def plot_bandit(study: dict[str, Any], path: str | os.PathLike) -> Path:
+    """Write the study's figure as a PNG: the landscape with final actions, and θ_t per seed.
+
+    Top: r(a) with the global (star) and local (triangles) maxima and, below the curve, one
+    marker per seed at its final action, one row per strategy. Bottom: θ_t against t for
+    every seed, one colour per strategy, with a* and the local maxima as dashed lines.
+
+    Args:
+        study: the output of `bandit_study`.
+        path: where to write (parent folders are created; the write is atomic).
+
+    Returns:
+        The path written.
+    """
+    # matplotlib's object API with no pyplot: no global backend switch, nothing left open.
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(8, 7), layout="constrained")
+    top, bottom = fig.subplots(2, 1, height_ratios=(1, 1.3))
+    land = study["landscape"]
+    top.plot(land["a"], land["r"], color="black", lw=1.5, label="r(a)")
+    top.plot([study["a_star"]], [study["r_star"]], "*", ms=14, color="gold", mec="black",
+             label=f"global max a* = {study['a_star']:.3f}")
+    for i, (a, r) in enumerate(study["local_maxima"]):
+        top.plot([a], [r], "v", ms=9, color="grey", mec="black",
+                 label="local max" if i == 0 else None)
+    r_max = float(np.max(land["r"]))
+    for row, (s, res) in enumerate(study["results"].items()):
+        y = -0.08 * r_max * (row + 1)
+        fa = np.asarray(res["final_action"])
+        top.plot(fa, np.full_like(fa, y), "|", ms=14, mew=1.5, color=_COLOURS.get(s),
+                 label=f"final θ, {_LABELS.get(s, s)} ({res['hit_rate']:.0%} global)")
+    top.set_xlabel("action a")
+    top.set_ylabel("reward r(a)")
+    top.set_xlim(study["config"]["low"], study["config"]["high"])
+    top.set_title("Continuous bandit (TD3-ALD §4): final actions per seed")
+    top.legend(fontsize=8, loc="upper left")
+
+    for s, res in study["results"].items():
+        theta = np.asarray(res["theta"])
+        t = np.arange(theta.shape[1])
+        for i, row in enumerate(theta):
+            bottom.plot(t, row, color=_COLOURS.get(s), lw=0.7, alpha=0.5,
+                        label=_LABELS.get(s, s) if i == 0 else None)
+    bottom.axhline(study["a_star"], color="gold", ls="--", lw=1, label="a*")
+    for i, (a, _) in enumerate(study["local_maxima"]):
+        bottom.axhline(a, color="grey", ls="--", lw=1, label="local max" if i == 0 else None)
+    bottom.set_xlabel("step t")
+    bottom.set_ylabel("actor parameter θ_t = a")
+    bottom.set_ylim(study["config"]["low"] - 0.05, study["config"]["high"] + 0.05)
+    bottom.legend(fontsize=8, loc="lower right")
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    return atomic_write(path, buf.getvalue())

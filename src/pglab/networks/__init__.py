@@ -1,0 +1,7 @@
+"""flax.linen networks shared by the deep agents: MLPs, actors and twin critics."""
+
+from pglab.networks.mlp import (ACTIVATIONS, MLP, DeterministicActor, TanhGaussianActor,
+                                EnsembleCritic, tanh_gaussian_sample, tanh_gaussian_mode)
+
+__all__ = ["ACTIVATIONS", "MLP", "DeterministicActor", "TanhGaussianActor", "EnsembleCritic",
+           "tanh_gaussian_sample", "tanh_gaussian_mode"]

@@ -1,0 +1,123 @@
+"""MLP building blocks.
+
+Every network works in the *normalised* action box [-1, 1]^d; agents map to and from the
+env's bounds at the boundary. Parameters are float32 whatever jax's default dtype is
+(`pglab.theory` turns float64 on globally), so a test process that imports both still runs
+the deep agents in float32.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, Sequence
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+ACTIVATIONS: dict[str, Callable[[jax.Array], jax.Array]] = {
+    "relu": nn.relu, "tanh": jnp.tanh, "elu": nn.elu, "gelu": nn.gelu, "silu": nn.silu,
+}
+
+_F32 = jnp.float32
+
+
+class MLP(nn.Module):
+    """Dense layers with an activation after each hidden layer.
+
+    Attributes:
+        hidden: sizes of the hidden layers, e.g. (64, 64).
+        out_dim: size of the linear output layer.
+        activation: a key of `ACTIVATIONS`.
+        layer_norm: put a LayerNorm after each hidden Dense (before the activation), as
+            Plappert et al. (2017) do in actors that receive parameter noise.
+    """
+
+    hidden: Sequence[int]
+    out_dim: int
+    activation: str = "relu"
+    layer_norm: bool = False
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        act = ACTIVATIONS[self.activation]
+        x = x.astype(_F32)
+        for size in self.hidden:
+            x = nn.Dense(size, param_dtype=_F32, dtype=_F32)(x)
+            if self.layer_norm:
+                x = nn.LayerNorm(param_dtype=_F32, dtype=_F32)(x)
+            x = act(x)
+        return nn.Dense(self.out_dim, param_dtype=_F32, dtype=_F32)(x)
+
+
+class DeterministicActor(nn.Module):
+    """μ_θ(s) = tanh(MLP(s)) ∈ [-1, 1]^act_dim (DDPG/TD3 actor; Lillicrap et al. 2015)."""
+
+    hidden: Sequence[int]
+    act_dim: int
+    activation: str = "relu"
+    layer_norm: bool = False
+
+    @nn.compact
+    def __call__(self, obs: jax.Array) -> jax.Array:
+        return jnp.tanh(MLP(self.hidden, self.act_dim, self.activation, self.layer_norm)(obs))
+
+
+class TanhGaussianActor(nn.Module):
+    """SAC's squashed Gaussian: u ~ N(m(s), diag σ(s)²), a = tanh(u) (Haarnoja et al. 2018b).
+
+    Returns (mean, log_std) of the pre-tanh Gaussian, log_std clipped to [log_std_min,
+    log_std_max] as in the authors' softlearning code (−20, 2).
+    """
+
+    hidden: Sequence[int]
+    act_dim: int
+    activation: str = "relu"
+    log_std_min: float = -20.0
+    log_std_max: float = 2.0
+
+    @nn.compact
+    def __call__(self, obs: jax.Array) -> tuple[jax.Array, jax.Array]:
+        out = MLP(self.hidden, 2 * self.act_dim, self.activation)(obs)
+        mean, log_std = jnp.split(out, 2, axis=-1)
+        return mean, jnp.clip(log_std, self.log_std_min, self.log_std_max)
+
+
+def tanh_gaussian_sample(key: jax.Array, mean: jax.Array, log_std: jax.Array
+                         ) -> tuple[jax.Array, jax.Array]:
+    """Reparameterised a = tanh(m + σε) and log π(a|s) with the tanh Jacobian correction.
+
+    log π(a|s) = Σ_i [log N(u_i; m_i, σ_i) − log(1 − tanh(u_i)²)], with the stable form
+    log(1 − tanh(u)²) = 2(log 2 − u − softplus(−2u)) (SAC appendix C).
+
+    Shapes: mean, log_std [..., d]; returns a [..., d] and log π [...].
+    """
+    std = jnp.exp(log_std)
+    eps = jax.random.normal(key, mean.shape, mean.dtype)
+    u = mean + std * eps
+    log_normal = -0.5 * eps ** 2 - log_std - 0.5 * jnp.log(2.0 * jnp.pi).astype(mean.dtype)
+    log_jac = 2.0 * (jnp.log(2.0).astype(mean.dtype) - u - jax.nn.softplus(-2.0 * u))
+    return jnp.tanh(u), jnp.sum(log_normal - log_jac, axis=-1)
+
+
+def tanh_gaussian_mode(mean: jax.Array) -> jax.Array:
+    """The deterministic action tanh(m) SAC evaluates with."""
+    return jnp.tanh(mean)
+
+
+class EnsembleCritic(nn.Module):
+    """n independent Q-networks Q_i(s, a) evaluated in one batched call.
+
+    `nn.vmap` over a leading parameter axis, so twin critics are one matmul per layer
+    instead of two. Returns [n, ...batch].
+    """
+
+    hidden: Sequence[int]
+    activation: str = "relu"
+    n: int = 2
+
+    @nn.compact
+    def __call__(self, obs: jax.Array, action: jax.Array) -> jax.Array:
+        ensemble = nn.vmap(MLP, variable_axes={"params": 0}, split_rngs={"params": True},
+                           in_axes=None, out_axes=0, axis_size=self.n)
+        x = jnp.concatenate([obs.astype(_F32), action.astype(_F32)], axis=-1)
+        return ensemble(self.hidden, 1, self.activation)(x)[..., 0]

@@ -1,0 +1,1 @@
+"""Host loops, evaluation, checkpoints and run directories of the deep agents."""

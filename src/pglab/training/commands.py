@@ -1,0 +1,273 @@
+"""`pglab train` and `pglab eval`: configs (tyro dataclasses; field docstrings are --help)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import tyro
+import yaml
+
+from pglab.config import apply_overrides, parse_assignments
+
+OffPolicyAlgo = Literal["ddpg", "td3", "sac", "td3-ald"]
+PresetName = Literal["a", "b", "c", "d", "e"]
+
+
+@dataclass(frozen=True)
+class Train:
+    """Train a deep agent; writes one run directory per seed (see README, "Run directories")."""
+
+    algo: OffPolicyAlgo | None = None
+    """Algorithm (required unless --resume)."""
+    env: str | None = None
+    """Gymnasium env id, e.g. HalfCheetah-v5 (required unless --resume)."""
+    out: Path | None = None
+    """Run directory; with several seeds each goes to OUT/seed=S/."""
+    steps: int | None = None
+    """Env steps per seed (default 1 000 000)."""
+    seed: int | None = None
+    """One seed (default 0)."""
+    seeds: tuple[int, ...] = ()
+    """Several seeds trained together in one process by one vmapped update."""
+    preset: PresetName | None = None
+    """TD3-ALD paper configuration: a, b (with --algo td3) or c, d, e (with --algo td3-ald)."""
+    config: Path | None = None
+    """YAML file of settings: agent and loop fields (flat or under agent:/loop:), and any of algo, env, preset, steps, seeds."""
+    set: tuple[str, ...] = ()
+    """Overrides key=value, applied after --config, e.g. --set tau=0.001 actor_hidden=[64,64]."""
+    eval_every: int | None = None
+    """Env steps between evaluations (default 10 000)."""
+    eval_episodes: int | None = None
+    """Episodes per evaluation (default 10)."""
+    resume: bool = False
+    """Continue the run(s) in --out with the options they were started with (--steps may grow)."""
+    quiet: bool = False
+    """No progress bar."""
+
+
+def _load_yaml(path: Path) -> dict:
+    try:
+        text = path.read_text()
+    except OSError as e:
+        raise ValueError(f"--config {path}: cannot read ({e.strerror})") from None
+    try:
+        data = yaml.safe_load(text) or {}
+    except yaml.YAMLError as e:
+        mark = getattr(e, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        raise ValueError(f"--config {path}: invalid YAML{where}: "
+                         f"{getattr(e, 'problem', e)}") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"--config {path}: expected a mapping of settings, got "
+                         f"{type(data).__name__}")
+    return data
+
+
+_TOP = ("algo", "env", "preset", "steps", "seed", "seeds")
+
+
+def _split_settings(settings: dict, agent_cfg: Any, loop_cfg: Any, source: str
+                    ) -> tuple[dict, dict]:
+    agent_fields = {f.name for f in dataclasses.fields(agent_cfg)}
+    loop_fields = {f.name for f in dataclasses.fields(loop_cfg)}
+    agent, loop = {}, {}
+    for key, value in settings.items():
+        if key in ("agent", "loop") and isinstance(value, dict):
+            (agent if key == "agent" else loop).update(value)
+            continue
+        section, _, name = key.rpartition(".")
+        if section == "agent" or (not section and name in agent_fields):
+            agent[name] = value
+        elif section == "loop" or (not section and name in loop_fields):
+            loop[name] = value
+        else:
+            # Unknown: let apply_overrides name the closest field of either config.
+            agent[key] = value
+    return agent, loop
+
+
+def build_spec(cfg: Train):
+    """Resolve CLI options, YAML and --set into a validated `RunSpec`."""
+    from pglab.agents import agent_config
+    from pglab.training.offpolicy import LoopConfig, RunSpec
+
+    if cfg.resume:
+        return _resume_spec(cfg)
+    file_settings = _load_yaml(cfg.config) if cfg.config else {}
+    top = {k: file_settings.pop(k) for k in _TOP if k in file_settings}
+    algo = cfg.algo or top.get("algo")
+    env = cfg.env or top.get("env")
+    preset = cfg.preset or top.get("preset")
+    if algo is None:
+        raise ValueError("--algo is required (ddpg, td3, sac or td3-ald)")
+    if env is None:
+        raise ValueError("--env is required, e.g. --env HalfCheetah-v5")
+    if cfg.out is None:
+        raise ValueError("--out is required: the run directory to write")
+    if cfg.seed is not None and cfg.seeds:
+        raise ValueError("give either --seed S or --seeds S1 S2 ..., not both")
+    seeds = tuple(cfg.seeds) if cfg.seeds else (
+        (cfg.seed,) if cfg.seed is not None else tuple(np.atleast_1d(top.get("seeds", top.get(
+            "seed", 0))).tolist()))
+    agent = agent_config(algo, preset)
+    loop = LoopConfig()
+    sets = parse_assignments(cfg.set)
+    for source, settings in (("--config", file_settings), ("--set", sets)):
+        a, l = _split_settings(settings, agent, loop, source)
+        try:
+            agent = apply_overrides(agent, a, source=source)
+        except ValueError as e:
+            if "unknown key" in str(e) and a:
+                loop_names = {f.name for f in dataclasses.fields(loop)}
+                raise ValueError(f"{e} (loop settings: {', '.join(sorted(loop_names))})") \
+                    from None
+            raise
+        loop = apply_overrides(loop, l, source=source)
+    loop_changes = {k: v for k, v in (("steps", cfg.steps or top.get("steps")),
+                                      ("eval_every", cfg.eval_every),
+                                      ("eval_episodes", cfg.eval_episodes)) if v is not None}
+    loop = apply_overrides(loop, loop_changes, source="option")
+    return RunSpec(algo=algo, env_id=env, seeds=seeds, out=cfg.out, agent=agent, loop=loop,
+                   preset=preset)
+
+
+def _resume_spec(cfg: Train):
+    from pglab.agents import agent_config
+    from pglab.training.offpolicy import LoopConfig, RunSpec
+    from pglab.training.rundir import read_json
+
+    if cfg.out is None:
+        raise ValueError("--resume needs --out, the run directory to continue")
+    out = Path(cfg.out)
+    if (out / "config.json").exists():
+        configs, seed_dirs = [read_json(out / "config.json")], False
+    else:
+        configs = [read_json(p) for p in sorted(out.glob("seed=*/config.json"))]
+        seed_dirs = True
+    if not configs:
+        raise ValueError(f"--resume: {out} holds no run (no config.json, no seed=*/config.json)")
+    first = configs[0]
+    base = agent_config(first["algo"], first.get("preset"))
+    agent = apply_overrides(base, first["agent"], source=f"{out}/config.json")
+    loop = apply_overrides(LoopConfig(), {**first["loop"], "steps": cfg.steps or first["steps"]},
+                           source=f"{out}/config.json")
+    seeds = tuple(sorted(int(c["seed"]) for c in configs))
+    return RunSpec(algo=first["algo"], env_id=first["env_id"], seeds=seeds, out=out,
+                   agent=agent, loop=loop, preset=first.get("preset"), seed_dirs=seed_dirs)
+
+
+def train(cfg: Train) -> int:
+    from rich.console import Console
+
+    from pglab.training.offpolicy import run_dirs
+    from pglab.training.offpolicy import train as run_training
+
+    spec = build_spec(cfg)
+    console = Console(stderr=True)
+    summaries = run_training(spec, quiet=cfg.quiet)
+    for d, s in zip(run_dirs(spec), summaries):
+        console.print(f"{d}: step {s['step']}, final eval return {s['final_return_mean']:.2f}",
+                      highlight=False)
+    return 0
+
+
+@dataclass(frozen=True)
+class Eval:
+    """Evaluate the newest checkpoint of a run directory with the noiseless policy."""
+
+    run_dir: tyro.conf.Positional[Path]
+    """A run directory written by `pglab train` (the one holding config.json)."""
+    episodes: int = 10
+    """Episodes to run."""
+    seed: int | None = None
+    """Seed of the first episode (default: the run's seed + its eval_seed_offset)."""
+    video: Path | None = None
+    """Also write an MP4 of the first episode (needs pip install 'pglab[video]')."""
+    json: bool = False
+    """Print the result as JSON."""
+
+
+def evaluate_run(cfg: Eval) -> int:
+    import jax.numpy as jnp
+
+    from pglab.envs import make_env, set_obs_normalization_state, freeze_obs_normalization
+    from pglab.training.checkpoint import latest_checkpoint, load_pytree
+    from pglab.training.offpolicy import programs
+    from pglab.training.rundir import read_json
+
+    if cfg.episodes < 1:
+        raise ValueError(f"--episodes must be >= 1, got {cfg.episodes}")
+    spec = _resume_spec(Train(out=cfg.run_dir, resume=True))
+    if len(spec.seeds) != 1 or not (Path(cfg.run_dir) / "config.json").exists():
+        raise ValueError(f"{cfg.run_dir} holds several seeds; pass one of its seed=S "
+                         f"directories")
+    latest = latest_checkpoint(Path(cfg.run_dir) / "checkpoints")
+    if latest is None:
+        raise ValueError(f"{cfg.run_dir} has no complete checkpoint yet")
+    step, ckpt = latest
+    writer = None
+    if cfg.video is not None:
+        try:
+            import imageio.v2 as imageio
+        except ImportError:
+            raise ValueError("--video needs the rendering extra: pip install 'pglab[video]' "
+                             "(imageio with ffmpeg)") from None
+    env = make_env(spec.env_id, normalize_obs=spec.loop.normalize_obs,
+                   max_episode_steps=spec.loop.max_episode_steps,
+                   render_mode="rgb_array" if cfg.video else None)
+    from pglab.envs import continuous_spec
+    env_spec = continuous_spec(env, spec.algo.upper())
+    progs = programs(spec.algo, spec.agent, env_spec.obs_dim, env_spec.act_dim)
+    template = progs.init(jnp.asarray([0], jnp.uint32))
+    import jax
+    state, _ = load_pytree(jax.tree_util.tree_map(lambda x: x[0], template), ckpt / "agent.npz")
+    states = jax.tree_util.tree_map(lambda x: x[None], state)
+    host = read_json(ckpt / "loop.json")
+    if host.get("obs_normalization"):
+        from pglab.training.offpolicy import _norm_from_json
+        set_obs_normalization_state(env, _norm_from_json(host["obs_normalization"]))
+        freeze_obs_normalization(env, True)
+    low = env_spec.act_low.astype(np.float64)
+    half = (env_spec.act_high.astype(np.float64) - low) / 2
+    seed = spec.seeds[0] + spec.loop.eval_seed_offset if cfg.seed is None else cfg.seed
+    returns, lengths, frames = [], [], []
+    obs, _ = env.reset(seed=seed)
+    for ep in range(cfg.episodes):
+        total, length, done = 0.0, 0, False
+        while not done:
+            if cfg.video and ep == 0:
+                try:
+                    frames.append(env.render())
+                except Exception as e:  # noqa: BLE001 - any renderer failure is reported
+                    raise ValueError(f"rendering {spec.env_id} failed ({e}); MuJoCo needs an "
+                                     f"OpenGL backend: set MUJOCO_GL=egl or MUJOCO_GL=osmesa"
+                                     ) from None
+            a = np.asarray(progs.act(states, jnp.asarray(obs[None], jnp.float32)))[0]
+            obs, r, term, trunc, _ = env.step((low + (a + 1.0) * half).astype(
+                env.action_space.dtype))
+            total += float(r)
+            length += 1
+            done = term or trunc
+        returns.append(total)
+        lengths.append(length)
+        obs, _ = env.reset()
+    if cfg.video is not None:
+        writer = imageio.get_writer(str(cfg.video), fps=env.metadata.get("render_fps", 30))
+        for frame in frames:
+            writer.append_data(frame)
+        writer.close()
+    result = {"run_dir": str(cfg.run_dir), "checkpoint_step": step, "episodes": cfg.episodes,
+              "return_mean": float(np.mean(returns)), "return_std": float(np.std(returns)),
+              "episode_length_mean": float(np.mean(lengths)), "returns": returns}
+    if cfg.json:
+        print(json.dumps(result, indent=2))
+    else:
+        print(f"{cfg.run_dir} @ step {step}: return {result['return_mean']:.2f} ± "
+              f"{result['return_std']:.2f} over {cfg.episodes} episodes "
+              f"(mean length {result['episode_length_mean']:.1f})")
+    return 0

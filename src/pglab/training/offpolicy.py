@@ -1,0 +1,535 @@
+"""The off-policy host loop: N seeds of one config in one process, one compiled update.
+
+Per env step the host steps every seed's env, stores the transitions in each seed's replay
+buffer, samples one minibatch per seed, and makes *one* call to a jitted, seed-vmapped
+program that updates every agent and returns each seed's next collection action. All
+randomness is per seed (agent keys, replay sampling, action noise, warm-up actions, env),
+so seed s of a multi-seed run follows the same path as a single-seed run of s; only the
+floating-point rounding of batched vs unbatched kernels can differ.
+
+Order within a step (Fujimoto et al.'s `main.py`): act (uniformly random for the first
+``learning_starts`` steps), step the env, store, then train once ``t >= learning_starts``.
+Evaluations run every ``eval_every`` steps (and at step 0) on separate envs whose episodes
+are seeded with ``seed + eval_seed_offset`` at each evaluation, with the noiseless policy.
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import functools
+import json
+import math
+import time
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from pglab.agents import ALGORITHMS, agent_config
+from pglab.config import check_int, config_to_dict
+from pglab.data import ReplayBuffer
+from pglab.envs import (continuous_spec, freeze_obs_normalization, make_env,
+                        obs_normalization_state, set_obs_normalization_state)
+from pglab.exploration import rng_from_json, rng_state_to_json
+from pglab.io import atomic_write
+from pglab.progress import training_progress
+from pglab.training.checkpoint import (CheckpointError, latest_checkpoint, load_pytree,
+                                       prune_checkpoints, save_pytree, write_checkpoint)
+from pglab.training.rundir import (EVAL_COLUMNS, TRAIN_COLUMNS, CSVLog, prepare_run_dir,
+                                   read_json, versions, write_done)
+
+__all__ = ["LoopConfig", "RunSpec", "TrainingDiverged", "train", "run_dirs", "evaluate"]
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    """Settings of the off-policy loop. Defaults: the TD3-ALD paper's protocol (evaluate
+    every 10 000 steps over 10 episodes) and the TD3 paper's loop (10 000 random warm-up
+    steps as for HalfCheetah/Ant, 1e6 replay, one update per env step)."""
+
+    steps: int = 1_000_000
+    """Env steps per seed."""
+    learning_starts: int = 10_000
+    """Uniformly random actions and no updates for this many steps (TD3: 10k; 1k on small tasks)."""
+    buffer_size: int = 1_000_000
+    """Replay capacity in transitions."""
+    train_freq: int = 1
+    """Env steps between update phases."""
+    gradient_steps: int = 1
+    """Updates per update phase."""
+    eval_every: int = 10_000
+    """Env steps between evaluations (TD3-ALD paper: 10 000)."""
+    eval_episodes: int = 10
+    """Episodes per evaluation (TD3-ALD paper: 10)."""
+    eval_seed_offset: int = 100
+    """Evaluation episodes are seeded with seed + this (TD3's main.py uses 100)."""
+    checkpoint_every: int = 0
+    """Env steps between checkpoints; 0 means at every evaluation."""
+    keep_checkpoints: int = 2
+    """Newest checkpoints kept per run directory."""
+    log_every: int = 1_000
+    """Env steps between train.csv rows."""
+    normalize_obs: bool = False
+    """Running observation normalisation (gymnasium NormalizeObservation)."""
+    max_episode_steps: int | None = None
+    """Override the env's time limit."""
+
+    def __post_init__(self):
+        check_int("steps", self.steps, 1)
+        check_int("learning_starts", self.learning_starts, 0)
+        check_int("buffer_size", self.buffer_size, 1)
+        check_int("train_freq", self.train_freq, 1)
+        check_int("gradient_steps", self.gradient_steps, 1)
+        check_int("eval_every", self.eval_every, 1)
+        check_int("eval_episodes", self.eval_episodes, 1)
+        check_int("eval_seed_offset", self.eval_seed_offset, 0)
+        check_int("checkpoint_every", self.checkpoint_every, 0)
+        check_int("keep_checkpoints", self.keep_checkpoints, 1)
+        check_int("log_every", self.log_every, 1)
+        if self.max_episode_steps is not None:
+            check_int("max_episode_steps", self.max_episode_steps, 1)
+
+    @property
+    def checkpoint_interval(self) -> int:
+        return self.checkpoint_every or self.eval_every
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One config on one env for one or more seeds."""
+
+    algo: str
+    env_id: str
+    seeds: tuple[int, ...]
+    out: Path
+    agent: Any = None
+    loop: LoopConfig = LoopConfig()
+    preset: str | None = None
+    seed_dirs: bool | None = None
+    """Put each seed in out/seed=S/; None means exactly when there are several seeds."""
+
+    def __post_init__(self):
+        if self.algo not in ALGORITHMS:
+            raise ValueError(f"unknown algorithm {self.algo!r}; choose one of "
+                             f"{', '.join(ALGORITHMS)}")
+        if not self.seeds:
+            raise ValueError("seeds must name at least one seed")
+        for s in self.seeds:
+            check_int("seed", s, 0, 2 ** 31 - 1)
+        if len(set(self.seeds)) != len(self.seeds):
+            raise ValueError(f"seeds must be distinct, got {list(self.seeds)}")
+        if self.agent is None:
+            object.__setattr__(self, "agent", agent_config(self.algo, self.preset))
+        object.__setattr__(self, "out", Path(self.out))
+
+    def config_json(self, seed: int) -> dict:
+        return {"algo": self.algo, "preset": self.preset, "env_id": self.env_id, "seed": seed,
+                "steps": self.loop.steps, "agent": config_to_dict(self.agent),
+                "loop": {k: v for k, v in config_to_dict(self.loop).items() if k != "steps"},
+                "agent_type": type(self.agent).__name__, "versions": versions(),
+                "created": datetime.now(timezone.utc).isoformat(timespec="seconds")}
+
+
+class TrainingDiverged(ValueError):
+    """A loss or Q-value became NaN or infinite."""
+
+
+def run_dirs(spec: RunSpec) -> list[Path]:
+    """The run directory of each seed: ``out`` alone, or ``out/seed=S`` for several seeds."""
+    per_seed = len(spec.seeds) > 1 if spec.seed_dirs is None else spec.seed_dirs
+    return [spec.out / f"seed={s}" if per_seed else spec.out for s in spec.seeds]
+
+
+# ---------------------------------------------------------------------------------------
+# compiled programs, shared by every run of the same agent config and dimensions
+
+
+class Programs:
+    """The jitted, seed-vmapped functions of one agent."""
+
+    def __init__(self, algo: str, cfg: Any, obs_dim: int, act_dim: int):
+        agent = ALGORITHMS[algo].make(cfg, obs_dim, act_dim)
+        self.agent = agent
+        self.init = jax.jit(jax.vmap(lambda seed: agent.init(jax.random.key(seed))))
+        self.act = jax.jit(jax.vmap(agent.act))
+
+        @functools.partial(jax.jit, static_argnames=("actor_flags", "adapt"))
+        def step(states, batch, next_obs, done, actor_flags: tuple[bool, ...], adapt: bool):
+            def one(state, batch, obs, done):
+                metrics: dict = {}
+                for i, flag in enumerate(actor_flags):
+                    state, m = agent.update(state, jax.tree_util.tree_map(
+                        lambda x: x[i], batch), flag)
+                    metrics.update(m)
+                if adapt:
+                    state, m = agent.adapt_exploration(state, batch["obs"][0])
+                    metrics.update(m)
+                state = agent.on_episode_start(state, done)
+                state, action = agent.explore(state, obs)
+                return state, action, metrics
+            return jax.vmap(one)(states, batch, next_obs, done)
+
+        self.step = step
+
+
+@functools.lru_cache(maxsize=8)
+def programs(algo: str, cfg: Any, obs_dim: int, act_dim: int) -> Programs:
+    return Programs(algo, cfg, obs_dim, act_dim)
+
+
+def _index(tree: Any, i: int) -> Any:
+    return jax.tree_util.tree_map(lambda x: x[i], tree)
+
+
+def _stack(trees: Sequence[Any]) -> Any:
+    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *trees)
+
+
+# ---------------------------------------------------------------------------------------
+# per-seed host state
+
+
+class Lane:
+    """What the host keeps for one seed: envs, buffer, noise, counters, logs."""
+
+    def __init__(self, spec: RunSpec, seed: int, run_dir: Path, agent, env_spec_ref=None):
+        loop = spec.loop
+        self.seed, self.run_dir = seed, run_dir
+        self.env = make_env(spec.env_id, seed, normalize_obs=loop.normalize_obs,
+                            max_episode_steps=loop.max_episode_steps)
+        self.spec = continuous_spec(self.env, spec.algo.upper())
+        self.eval_env = make_env(spec.env_id, seed + loop.eval_seed_offset,
+                                 normalize_obs=loop.normalize_obs,
+                                 max_episode_steps=loop.max_episode_steps)
+        self.buffer = ReplayBuffer(self.spec.obs_dim, self.spec.act_dim,
+                                   loop.buffer_size, seed=seed)
+        self.noise = agent.action_noise(seed + 1)
+        self.rng = np.random.default_rng([seed, 2])   # warm-up actions
+        self.obs, _ = self.env.reset(seed=seed)
+        self.episodes = 0
+        self.recent_returns: collections.deque = collections.deque(maxlen=10)
+        self.recent_lengths: collections.deque = collections.deque(maxlen=10)
+        self.low = self.spec.act_low.astype(np.float64)
+        self.half_range = (self.spec.act_high.astype(np.float64) - self.low) / 2.0
+        self.eval_log = CSVLog(run_dir / "eval.csv", EVAL_COLUMNS)
+        self.train_log = CSVLog(run_dir / "train.csv", TRAIN_COLUMNS)
+        self.resumed_fresh_episode = False
+
+    def to_env(self, action: np.ndarray) -> np.ndarray:
+        return (self.low + (action.astype(np.float64) + 1.0) * self.half_range).astype(
+            self.env.action_space.dtype)
+
+    def step(self, action: np.ndarray) -> bool:
+        """Step with a normalised action, store the transition; True if an episode ended."""
+        next_obs, reward, terminated, truncated, info = self.env.step(self.to_env(action))
+        self.buffer.add(self.obs, action, reward, next_obs, terminated, truncated)
+        if terminated or truncated:
+            self.episodes += 1
+            if "episode" in info:
+                self.recent_returns.append(float(info["episode"]["r"]))
+                self.recent_lengths.append(int(info["episode"]["l"]))
+            self.obs, _ = self.env.reset()
+            if self.noise is not None:
+                self.noise.reset()
+            return True
+        self.obs = next_obs
+        return False
+
+    # -- checkpoint state of the host side ------------------------------------------------
+
+    def host_state(self) -> dict:
+        from pglab.envs.state import env_state
+        noise = None
+        if self.noise is not None:
+            noise = {k: (np.asarray(v).tolist() if isinstance(v, np.ndarray) else v)
+                     for k, v in self.noise.state_dict().items()}
+        return {"obs": np.asarray(self.obs, np.float64).tolist(), "episodes": self.episodes,
+                "recent_returns": list(self.recent_returns),
+                "recent_lengths": list(self.recent_lengths),
+                "warmup_rng": rng_state_to_json(self.rng), "noise": noise,
+                "env_state": env_state(self.env),
+                "obs_normalization": _norm_to_json(obs_normalization_state(self.env))}
+
+    def load_host_state(self, d: dict, step: int) -> None:
+        from pglab.envs.state import restore_env_state
+        self.episodes = int(d["episodes"])
+        self.recent_returns.extend(d["recent_returns"])
+        self.recent_lengths.extend(d["recent_lengths"])
+        self.rng = rng_from_json(d["warmup_rng"])
+        if self.noise is not None and d["noise"] is not None:
+            self.noise.load_state_dict({k: (np.asarray(v) if isinstance(v, list) else v)
+                                        for k, v in d["noise"].items()})
+        if d["obs_normalization"] is not None:
+            set_obs_normalization_state(self.env, _norm_from_json(d["obs_normalization"]))
+        if d["env_state"] is not None:
+            restore_env_state(self.env, d["env_state"])
+            self.obs = np.asarray(d["obs"], dtype=self.env.observation_space.dtype)
+        else:
+            # The env cannot be restored mid-episode: start a fresh, deterministically seeded
+            # episode. The stored transitions and the agent are exact; only the unfinished
+            # episode is lost (recorded in the run's train.csv as a jump in `episodes`).
+            self.obs, _ = self.env.reset(seed=int(self.seed * 1_000_003 + step) % 2 ** 31)
+            if self.noise is not None:
+                self.noise.reset()
+            self.resumed_fresh_episode = True
+
+
+def _norm_to_json(state: dict | None) -> dict | None:
+    if state is None:
+        return None
+    return {k: {"dtype": str(np.asarray(v).dtype), "value": np.asarray(v).tolist()}
+            for k, v in state.items()}
+
+
+def _norm_from_json(d: dict) -> dict:
+    return {k: np.asarray(v["value"], dtype=v["dtype"]) for k, v in d.items()}
+
+
+# ---------------------------------------------------------------------------------------
+# evaluation
+
+
+def evaluate(act, states, lanes: Sequence[Lane], episodes: int, seed_offset: int
+             ) -> list[tuple[float, float, float]]:
+    """Run ``episodes`` noiseless episodes per lane, all lanes in lockstep.
+
+    Returns per lane (return mean, return std, episode length mean). Each evaluation
+    reseeds the first episode with ``seed + seed_offset``, so every evaluation of a run
+    starts from the same states and is independent of training.
+    """
+    n = len(lanes)
+    for lane in lanes:
+        norm = obs_normalization_state(lane.env)
+        if norm is not None:
+            set_obs_normalization_state(lane.eval_env, norm)
+            freeze_obs_normalization(lane.eval_env, True)
+    obs = [lane.eval_env.reset(seed=lane.seed + seed_offset)[0] for lane in lanes]
+    returns = [[] for _ in range(n)]
+    lengths = [[] for _ in range(n)]
+    ep_ret, ep_len = [0.0] * n, [0] * n
+    active = [True] * n
+    while any(active):
+        actions = np.asarray(act(states, jnp.asarray(np.stack(obs), jnp.float32)))
+        for i, lane in enumerate(lanes):
+            if not active[i]:
+                continue
+            o, r, term, trunc, _ = lane.eval_env.step(lane.to_env(actions[i]))
+            ep_ret[i] += float(r)
+            ep_len[i] += 1
+            if term or trunc:
+                returns[i].append(ep_ret[i])
+                lengths[i].append(ep_len[i])
+                ep_ret[i], ep_len[i] = 0.0, 0
+                if len(returns[i]) == episodes:
+                    active[i] = False
+                    continue
+                o, _ = lane.eval_env.reset()
+            obs[i] = o
+    return [(float(np.mean(r)), float(np.std(r)), float(np.mean(ln)))
+            for r, ln in zip(returns, lengths)]
+
+
+# ---------------------------------------------------------------------------------------
+# the loop
+
+
+def _check_finite(metrics: dict, step: int, lanes: Sequence[Lane]) -> None:
+    for name, values in metrics.items():
+        values = np.asarray(values)
+        for i, lane in enumerate(lanes):
+            if not np.isfinite(values[i]):
+                raise TrainingDiverged(
+                    f"{name} became {values[i]} at step {step} for seed {lane.seed} "
+                    f"({lane.run_dir}); the run stopped and its last checkpoint is kept. "
+                    f"Lower the learning rates, check the env's reward scale, or resume "
+                    f"with other settings in a new --out")
+
+
+def _ready_lanes(spec: RunSpec, dirs: list[Path]) -> list[tuple[int, Path, str]]:
+    out = []
+    for seed, d in zip(spec.seeds, dirs):
+        status = prepare_run_dir(d, spec.config_json(seed))
+        out.append((seed, d, status))
+    return out
+
+
+def train(spec: RunSpec, quiet: bool = False) -> list[dict]:
+    """Train every seed of ``spec`` to ``spec.loop.steps``, resuming what exists on disk.
+
+    Returns one summary per seed (the contents of its done.json).
+    """
+    dirs = run_dirs(spec)
+    # Validate the env and the agent before any run directory is created.
+    probe = make_env(spec.env_id, spec.seeds[0])
+    env_spec = continuous_spec(probe, spec.algo.upper())
+    probe.close()
+    status = _ready_lanes(spec, dirs)
+    summaries = {seed: read_json(d / "done.json") for seed, d, s in status if s == "done"}
+    pending = [(seed, d) for seed, d, s in status if s != "done"]
+    # Lanes resumed from different steps train as separate groups.
+    groups: dict[int, list[tuple[int, Path]]] = collections.defaultdict(list)
+    for seed, d in pending:
+        latest = latest_checkpoint(d / "checkpoints")
+        groups[latest[0] if latest else 0].append((seed, d))
+    for start in sorted(groups):
+        for summary in _train_group(spec, groups[start], start, env_spec, quiet):
+            summaries[summary["seed"]] = summary
+    return [summaries[s] for s in spec.seeds]
+
+
+def _train_group(spec: RunSpec, members: list[tuple[int, Path]], start: int, env_spec,
+                 quiet: bool) -> list[dict]:
+    loop = spec.loop
+    progs = programs(spec.algo, spec.agent, env_spec.obs_dim, env_spec.act_dim)
+    agent = progs.agent
+    lanes = [Lane(spec, seed, d, agent) for seed, d in members]
+    states = progs.init(jnp.asarray([lane.seed for lane in lanes], jnp.uint32))
+    update_count, elapsed0 = 0, 0.0
+    pending_action = None
+    if start > 0:
+        template = _index(states, 0)
+        loaded, metas = [], []
+        for lane in lanes:
+            ckpt = lane.run_dir / "checkpoints" / f"step_{start:09d}"
+            state, meta = load_pytree(template, ckpt / "agent.npz")
+            try:
+                lane.buffer = ReplayBuffer.load(ckpt / "replay.npz")
+                host = json.loads((ckpt / "loop.json").read_text())
+            except (OSError, ValueError, KeyError) as e:
+                raise CheckpointError(f"{ckpt}: damaged checkpoint ({e})") from e
+            lane.load_host_state(host, start)
+            lane.eval_log.truncate_after(start)
+            lane.train_log.truncate_after(start)
+            loaded.append(state)
+            metas.append(host)
+        states = _stack(loaded)
+        update_count = int(metas[0]["update_count"])
+        elapsed0 = float(metas[0]["wall_time"])
+        if metas[0]["pending_action"] is not None:
+            pending_action = np.asarray([m["pending_action"] for m in metas], np.float32)
+        if pending_action is not None and any(lane.resumed_fresh_episode for lane in lanes):
+            # The stored actions were for observations of the lost episodes.
+            fresh = jnp.asarray(np.stack([lane.obs for lane in lanes]), jnp.float32)
+            states, action, _ = progs.step(states, None, fresh,
+                                           jnp.ones(len(lanes), bool), (), False)
+            pending_action = np.asarray(action)
+    t_start = time.perf_counter()
+
+    def wall() -> float:
+        return elapsed0 + time.perf_counter() - t_start
+
+    last_metrics: dict[str, Any] = {}
+    last_eval = ["–"]
+
+    def do_eval(step: int) -> None:
+        results = evaluate(progs.act, states, lanes, loop.eval_episodes, loop.eval_seed_offset)
+        for lane, (mean, std, length) in zip(lanes, results):
+            lane.eval_log.append({"step": step, "return_mean": mean, "return_std": std,
+                                  "episode_length_mean": length, "wall_time": wall()})
+        last_eval[0] = f"{np.mean([r[0] for r in results]):.1f}"
+
+    log_mark = [start, time.perf_counter()]
+
+    def do_log(step: int) -> None:
+        host = {k: np.asarray(v) for k, v in jax.device_get(last_metrics).items()}
+        _check_finite(host, step, lanes)
+        now = time.perf_counter()
+        rate = (step - log_mark[0]) / max(now - log_mark[1], 1e-9)
+        log_mark[:] = [step, now]
+        for i, lane in enumerate(lanes):
+            row = {"step": step, "episodes": lane.episodes,
+                   "episode_return_mean": float(np.mean(lane.recent_returns))
+                   if lane.recent_returns else None,
+                   "episode_length_mean": float(np.mean(lane.recent_lengths))
+                   if lane.recent_lengths else None,
+                   "steps_per_second": rate, "wall_time": wall()}
+            if lane.noise is not None:
+                row["action_noise_sigma"] = float(np.mean(lane.noise.sigma))
+            for k, v in host.items():
+                if k in TRAIN_COLUMNS:
+                    row[k] = float(v[i])
+            lane.train_log.append(row)
+
+    def do_checkpoint(step: int) -> None:
+        pend = None if pending_action is None else pending_action
+        for i, lane in enumerate(lanes):
+            host = {**lane.host_state(), "step": step, "update_count": update_count,
+                    "wall_time": wall(),
+                    "pending_action": None if pend is None else pend[i].tolist()}
+            state_i = _index(states, i)
+            write_checkpoint(lane.run_dir / "checkpoints", step, {
+                "agent.npz": lambda p, s=state_i: save_pytree(s, p, {"step": step}),
+                "replay.npz": lane.buffer.save,
+                "loop.json": lambda p, h=host: atomic_write(p, json.dumps(h)),
+            })
+            prune_checkpoints(lane.run_dir / "checkpoints", loop.keep_checkpoints)
+
+    if start == 0:
+        do_eval(0)
+    n_lanes, act_dim = len(lanes), env_spec.act_dim
+    done_mask = np.zeros(n_lanes, bool)
+    g, batch_size = loop.gradient_steps, spec.agent.batch_size
+    desc = f"{spec.algo} {spec.env_id} seeds {','.join(str(lane.seed) for lane in lanes)}"
+    with training_progress(desc, loop.steps, start, quiet) as progress:
+        for t in range(start, loop.steps):
+            if t < loop.learning_starts or pending_action is None:
+                actions = np.stack([lane.rng.uniform(-1.0, 1.0, act_dim) for lane in lanes]
+                                   ).astype(np.float32)
+            else:
+                actions = pending_action
+                if lanes[0].noise is not None:
+                    actions = np.clip(actions + np.stack([lane.noise.sample() for lane in lanes]),
+                                      -1.0, 1.0).astype(np.float32)
+            for i, lane in enumerate(lanes):
+                done_mask[i] = lane.step(actions[i])
+            n = t + 1
+            train_now = t >= loop.learning_starts and (t - loop.learning_starts) % \
+                loop.train_freq == 0
+            if train_now or (loop.learning_starts <= n < loop.steps):
+                flags: tuple[bool, ...] = ()
+                batch = None
+                adapt = False
+                if train_now:
+                    flags = tuple((update_count + k + 1) % agent.policy_delay == 0
+                                  for k in range(g))
+                    samples = [lane.buffer.sample(g * batch_size) for lane in lanes]
+                    batch = {f: jnp.asarray(np.stack([s[f] for s in samples]).reshape(
+                        n_lanes, g, batch_size, *samples[0][f].shape[1:]))
+                        for f in ("obs", "action", "reward", "next_obs", "terminated")}
+                    adapt = agent.uses_param_noise and n % agent.adapt_every == 0
+                    update_count += g
+                next_obs = jnp.asarray(np.stack([lane.obs for lane in lanes]), jnp.float32)
+                states, action, metrics = progs.step(states, batch, next_obs,
+                                                     jnp.asarray(done_mask), flags, adapt)
+                pending_action = np.asarray(action)
+                if metrics:
+                    last_metrics.update(metrics)
+            if n % loop.log_every == 0 or n == loop.steps:
+                do_log(n)
+            if n % loop.eval_every == 0 or n == loop.steps:
+                do_eval(n)
+            if n % loop.checkpoint_interval == 0 or n == loop.steps:
+                do_checkpoint(n)
+            progress(n, eval=last_eval[0])
+    summaries = []
+    for lane in lanes:
+        rows = lane.eval_log.rows()
+        final = rows[-1] if rows else {}
+        summary = {"seed": lane.seed, "step": loop.steps, "update_count": update_count,
+                   "final_return_mean": float(final.get("return_mean", math.nan)),
+                   "evaluations": len(rows), "wall_time": wall(),
+                   "finished": datetime.now(timezone.utc).isoformat(timespec="seconds")}
+        write_done(lane.run_dir, summary)
+        lane.env.close()
+        lane.eval_env.close()
+        summaries.append(summary)
+    return summaries
+
+
+def replace_loop(loop: LoopConfig, **changes: Any) -> LoopConfig:
+    return dataclasses.replace(loop, **changes)

@@ -1,0 +1,151 @@
+"""Run directories: the unit of truth of a training run.
+
+Layout (a contract read by `pglab report`, sweeps and users' scripts)::
+
+    RUN/config.json        fully resolved config, package versions
+    RUN/eval.csv           step,return_mean,return_std,episode_length_mean,wall_time
+    RUN/train.csv          step, episodes, losses, temperatures, noise scale, steps/s, …
+    RUN/checkpoints/step_NNNNNNNNN/   the newest complete checkpoints
+    RUN/done.json          written last, when the run has finished
+
+CSV files are append-only during a run; on resume the rows after the checkpoint being
+resumed are dropped (rewritten atomically), so an interrupted run never duplicates rows.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+import platform
+from importlib import metadata
+from pathlib import Path
+from typing import Any, Iterable
+
+from pglab.io import atomic_write
+
+__all__ = ["EVAL_COLUMNS", "TRAIN_COLUMNS", "CSVLog", "versions", "prepare_run_dir",
+           "read_json", "write_done", "IDENTITY_EXCLUDED"]
+
+EVAL_COLUMNS = ("step", "return_mean", "return_std", "episode_length_mean", "wall_time")
+TRAIN_COLUMNS = ("step", "episodes", "episode_return_mean", "episode_length_mean",
+                 "critic_loss", "actor_loss", "q_mean", "alpha", "entropy", "beta_t",
+                 "action_noise_sigma", "param_noise_stddev", "param_noise_distance",
+                 "steps_per_second", "wall_time")
+# Keys of config.json that may differ between the run on disk and a rerun of it.
+IDENTITY_EXCLUDED = ("versions", "created", "steps")
+
+
+def versions() -> dict[str, str]:
+    out = {"python": platform.python_version()}
+    for pkg in ("pglab", "jax", "jaxlib", "flax", "optax", "numpy", "gymnasium", "mujoco"):
+        try:
+            out[pkg] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            out[pkg] = "not installed"
+    return out
+
+
+def read_json(path: str | os.PathLike) -> Any:
+    path = Path(path)
+    try:
+        return json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise ValueError(f"{path}: cannot read JSON ({e})") from None
+
+
+def _format(v: Any) -> str:
+    if v is None:
+        return ""
+    if isinstance(v, float):
+        return "nan" if math.isnan(v) else repr(v)
+    return str(v)
+
+
+class CSVLog:
+    """An append-only CSV file with a fixed header."""
+
+    def __init__(self, path: str | os.PathLike, columns: Iterable[str]):
+        self.path = Path(path)
+        self.columns = tuple(columns)
+        if not self.path.exists():
+            atomic_write(self.path, ",".join(self.columns) + "\n")
+        else:
+            header = self.path.read_text().split("\n", 1)[0].split(",")
+            if tuple(header) != self.columns:
+                raise ValueError(f"{self.path}: header {header} is not {list(self.columns)}; "
+                                 f"the file belongs to another version or tool")
+
+    def append(self, row: dict[str, Any]) -> None:
+        unknown = set(row) - set(self.columns)
+        if unknown:
+            raise ValueError(f"{self.path}: unknown columns {sorted(unknown)}")
+        line = ",".join(_format(row.get(c)) for c in self.columns) + "\n"
+        with open(self.path, "a") as f:
+            f.write(line)
+            f.flush()
+
+    def rows(self) -> list[dict[str, str]]:
+        with open(self.path, newline="") as f:
+            return [r for r in csv.DictReader(f) if None not in r.values() and None not in r]
+
+    def truncate_after(self, step: int) -> None:
+        """Keep the rows with step <= ``step`` (and drop a torn last line), atomically."""
+        keep = [r for r in self.rows() if r["step"] and int(float(r["step"])) <= step]
+        buf = io.StringIO()
+        w = csv.DictWriter(buf, fieldnames=self.columns, lineterminator="\n")
+        w.writeheader()
+        w.writerows(keep)
+        atomic_write(self.path, buf.getvalue())
+
+
+def _identity(cfg: dict) -> dict:
+    return {k: v for k, v in cfg.items() if k not in IDENTITY_EXCLUDED}
+
+
+def _diff(a: Any, b: Any, prefix: str = "") -> list[str]:
+    if isinstance(a, dict) and isinstance(b, dict):
+        out = []
+        for k in sorted(set(a) | set(b)):
+            out += _diff(a.get(k, "<missing>"), b.get(k, "<missing>"), f"{prefix}{k}.")
+        return out
+    return [] if a == b else [f"{prefix[:-1]}: {a!r} on disk, {b!r} now"]
+
+
+def prepare_run_dir(run_dir: str | os.PathLike, config: dict) -> str:
+    """Claim ``run_dir`` for ``config`` and say what to do: "new", "resume" or "done".
+
+    A directory holding the same config (ignoring versions, creation time and the step
+    budget) is resumed, or reported done when `done.json` exists and its step count reaches
+    the requested steps. A directory holding another config, or files that are not a run,
+    is refused with the differences, and nothing in it is touched.
+    """
+    run_dir = Path(run_dir)
+    cfg_path = run_dir / "config.json"
+    if cfg_path.exists():
+        on_disk = read_json(cfg_path)
+        diffs = _diff(_identity(on_disk), _identity(json.loads(json.dumps(config))))
+        if diffs:
+            raise ValueError(f"{run_dir} holds a run with a different config ("
+                             + "; ".join(diffs[:6]) + (" …" if len(diffs) > 6 else "")
+                             + "); choose another --out or rerun with the original options "
+                               "(--resume reuses them)")
+        done = run_dir / "done.json"
+        if done.exists():
+            if int(read_json(done).get("step", -1)) >= int(config["steps"]):
+                return "done"
+            done.unlink()  # a longer budget: continue from the last checkpoint
+        if on_disk.get("steps") != config["steps"]:
+            atomic_write(cfg_path, json.dumps({**on_disk, "steps": config["steps"]}, indent=2))
+        return "resume"
+    if run_dir.exists() and any(p.name not in (".DS_Store",) for p in run_dir.iterdir()):
+        raise ValueError(f"{run_dir} exists and is not a pglab run directory (no config.json); "
+                         f"choose an empty or new --out")
+    atomic_write(cfg_path, json.dumps(config, indent=2) + "\n")
+    return "new"
+
+
+def write_done(run_dir: str | os.PathLike, summary: dict) -> None:
+    atomic_write(Path(run_dir) / "done.json", json.dumps(summary, indent=2) + "\n")
