@@ -104,6 +104,12 @@ def _coerce(name: str, value: Any, annotation: Any) -> Any:
             raise ValueError(f"{name} must be an integer, got {value!r}")
         return int(value)
     if annotation is float:
+        if isinstance(value, str):
+            # YAML 1.1 reads "1e-4" (no dot) as a string; accept what float() accepts.
+            try:
+                value = float(value)
+            except ValueError:
+                raise ValueError(f"{name} must be a number, got {value!r}") from None
         if isinstance(value, bool) or not isinstance(value, numbers.Real):
             raise ValueError(f"{name} must be a number, got {value!r}")
         return float(value)

@@ -103,7 +103,9 @@ def make_env(env_id: str, seed: int | None = None, *, normalize_obs: bool = Fals
         env = gymnasium.make(env_id,
                              max_episode_steps=None if max_episode_steps is None
                              else int(max_episode_steps),
-                             render_mode=render_mode, **kwargs)
+                             # Only when set: envs without a render_mode argument exist.
+                             **({} if render_mode is None else {"render_mode": render_mode}),
+                             **kwargs)
     except (gym_error.UnregisteredEnv, gym_error.DeprecatedEnv) as e:
         raise ValueError(_unknown_id_message(env_id)) from e
     except (gym_error.DependencyNotInstalled, ImportError) as e:

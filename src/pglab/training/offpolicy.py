@@ -456,7 +456,10 @@ def _train_group(spec: RunSpec, members: list[tuple[int, Path]], start: int, env
             lane.train_log.append(row)
 
     def do_checkpoint(step: int) -> None:
-        pend = None if pending_action is None else pending_action
+        # Never persist a diverged state: a resume would only diverge again.
+        _check_finite({k: np.asarray(v) for k, v in jax.device_get(last_metrics).items()},
+                      step, lanes)
+        pend = pending_action
         for i, lane in enumerate(lanes):
             host = {**lane.host_state(), "step": step, "update_count": update_count,
                     "wall_time": wall(),

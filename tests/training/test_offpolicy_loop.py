@@ -1,0 +1,223 @@
+"""The off-policy loop: multi-seed = single-seed, exact resume, run directories, bad input."""
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import gymnasium
+import jax
+import numpy as np
+import pytest
+
+from pglab.agents import agent_config
+from pglab.cli import main
+from pglab.training.checkpoint import latest_checkpoint, load_pytree
+from pglab.training.offpolicy import LoopConfig, RunSpec, TrainingDiverged, programs, train
+from pglab.training.rundir import EVAL_COLUMNS
+
+TINY = dict(actor_hidden=(16, 16), critic_hidden=(16, 16), batch_size=32)
+LOOP = LoopConfig(steps=400, learning_starts=100, eval_every=200, eval_episodes=1,
+                  max_episode_steps=60, log_every=100)
+
+
+def spec(out, seeds, algo="td3", loop=LOOP, **agent):
+    cfg = agent_config(algo)
+    import dataclasses
+    cfg = dataclasses.replace(cfg, **{**TINY, **agent})
+    return RunSpec(algo=algo, env_id="Pendulum-v1", seeds=tuple(seeds), out=out, agent=cfg,
+                   loop=loop)
+
+
+def read_csv(path):
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+def final_params(run_dir, s):
+    progs = programs(s.algo, s.agent, 3, 1)
+    template = jax.tree_util.tree_map(lambda x: x[0], progs.init(np.zeros(1, np.uint32)))
+    step, ckpt = latest_checkpoint(Path(run_dir) / "checkpoints")
+    state, _ = load_pytree(template, ckpt / "agent.npz")
+    return step, state
+
+
+SHORT = LoopConfig(steps=250, learning_starts=100, eval_every=125, eval_episodes=1,
+                   max_episode_steps=60, log_every=125)
+
+
+@pytest.mark.parametrize("algo,extra,loop", [("td3", {}, LOOP),
+                                             ("td3-ald", {"exploration": "param"}, SHORT),
+                                             ("sac", {}, SHORT)])
+def test_multi_seed_equals_single_seed(tmp_path, algo, extra, loop):
+    """Seed 5 trained beside seed 3 in one vmapped update = seed 5 trained alone.
+
+    Over longer runs the two drift apart like any chaotic system started from rounding
+    differences (Langevin/RMSProp steps are nearly sign steps, which amplifies them most),
+    so the Langevin and SAC cases are compared over 150 updates.
+    """
+    joint = spec(tmp_path / "joint", [3, 5], algo, loop=loop, **extra)
+    train(joint, quiet=True)
+    alone = spec(tmp_path / "alone", [5], algo, loop=loop, **extra)
+    train(alone, quiet=True)
+    a = read_csv(tmp_path / "joint" / "seed=5" / "eval.csv")
+    b = read_csv(tmp_path / "alone" / "eval.csv")
+    steps = [str(s) for s in range(0, loop.steps + 1, loop.eval_every)]
+    assert [r["step"] for r in a] == [r["step"] for r in b] == steps
+    # Batched and unbatched kernels round differently (~1e-7 per update, growing to ~1e-5
+    # after 300 updates when fed identical batches); through the env feedback loop that
+    # becomes a ~0.3% difference in returns after 300 updates, so the tolerance widens.
+    ra = [float(r["return_mean"]) for r in a]
+    rb = [float(r["return_mean"]) for r in b]
+    assert ra[0] == rb[0]  # same initial network, same evaluation episodes
+    np.testing.assert_allclose(ra, rb, rtol=1e-2)
+    _, pa = final_params(tmp_path / "joint" / "seed=5", joint)
+    _, pb = final_params(tmp_path / "alone", alone)
+    for x, y in zip(jax.tree_util.tree_leaves(pa.actor), jax.tree_util.tree_leaves(pb.actor)):
+        np.testing.assert_allclose(x, y, rtol=1e-2, atol=1e-3)
+    # the two seeds of the joint run really differ
+    c = read_csv(tmp_path / "joint" / "seed=3" / "eval.csv")
+    assert c[-1]["return_mean"] != a[-1]["return_mean"]
+
+
+def test_resume_continues_exactly(tmp_path):
+    """Stop at 200 (mid-episode: episodes are 60 steps) and continue to 400 = no stop."""
+    full = spec(tmp_path / "full", [0], exploration="ou")
+    train(full, quiet=True)
+    import dataclasses
+    half = dataclasses.replace(full, out=tmp_path / "part",
+                               loop=dataclasses.replace(LOOP, steps=200))
+    train(half, quiet=True)
+    assert (tmp_path / "part" / "done.json").exists()
+    resumed = dataclasses.replace(half, loop=LOOP)
+    train(resumed, quiet=True)
+    _, p_full = final_params(tmp_path / "full", full)
+    _, p_part = final_params(tmp_path / "part", resumed)
+    for x, y in zip(jax.tree_util.tree_leaves(p_full), jax.tree_util.tree_leaves(p_part)):
+        x, y = (jax.random.key_data(x), jax.random.key_data(y)) if jax.dtypes.issubdtype(
+            x.dtype, jax.dtypes.prng_key) else (x, y)
+        np.testing.assert_array_equal(x, y)
+    strip = lambda rows: [{k: v for k, v in r.items() if k != "wall_time"} for r in rows]
+    assert strip(read_csv(tmp_path / "full" / "eval.csv")) == \
+        strip(read_csv(tmp_path / "part" / "eval.csv"))
+    train_rows = [{k: v for k, v in r.items() if k not in ("wall_time", "steps_per_second")}
+                  for r in read_csv(tmp_path / "part" / "train.csv")]
+    assert [r["step"] for r in train_rows] == ["100", "200", "300", "400"]
+
+
+def test_finished_run_is_not_rerun_and_foreign_config_is_refused(tmp_path):
+    s = spec(tmp_path / "run", [0], loop=LoopConfig(steps=150, learning_starts=100,
+                                                    eval_every=150, eval_episodes=1,
+                                                    max_episode_steps=60))
+    train(s, quiet=True)
+    before = (tmp_path / "run" / "eval.csv").read_text()
+    mtime = (tmp_path / "run" / "done.json").stat().st_mtime_ns
+    train(s, quiet=True)
+    assert (tmp_path / "run" / "eval.csv").read_text() == before
+    assert (tmp_path / "run" / "done.json").stat().st_mtime_ns == mtime
+    import dataclasses
+    other = dataclasses.replace(s, agent=dataclasses.replace(s.agent, tau=0.01))
+    with pytest.raises(ValueError, match="different config.*tau"):
+        train(other, quiet=True)
+
+
+def _cli(capsys, *args):
+    code = main(list(args))
+    return code, capsys.readouterr().err
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["--env", "CartPole-v1"], "continuous (Box) action space"),
+    (["--env", "HalfCheeta-v5"], "did you mean 'HalfCheetah-v5'"),
+    (["--env", "Pendulum-v1", "--set", "actor_lr=-1"], "actor_lr must lie in"),
+    (["--env", "Pendulum-v1", "--set", "tau=0"], "tau must lie in (0, 1]"),
+    (["--env", "Pendulum-v1", "--set", "gamma=1.5"], "gamma must lie in [0, 1)"),
+    (["--env", "Pendulum-v1", "--set", "nosuch=1"], "unknown key 'nosuch'"),
+    (["--env", "Pendulum-v1", "--preset", "c"], "td3-ald configuration"),
+])
+def test_bad_input_is_one_message_and_no_directory(capsys, tmp_path, args, needle):
+    out = tmp_path / "never"
+    code, err = _cli(capsys, "train", "--algo", "td3", "--out", str(out), "--quiet", *args)
+    assert code == 2 and needle in " ".join(err.split()) and "Traceback" not in err
+    assert not out.exists()
+
+
+def test_foreign_or_damaged_checkpoint_is_a_clear_error(capsys, tmp_path):
+    args = ["train", "--algo", "td3", "--env", "Pendulum-v1", "--steps", "150", "--quiet",
+            "--set", "learning_starts=100", "actor_hidden=[16,16]", "critic_hidden=[16,16]",
+            "eval_every=100", "eval_episodes=1", "max_episode_steps=60"]
+    assert main([*args, "--out", str(tmp_path / "a")]) == 0
+    (tmp_path / "a" / "done.json").unlink()
+    step, ckpt = latest_checkpoint(tmp_path / "a" / "checkpoints")
+    (ckpt / "agent.npz").write_bytes(b"not a checkpoint")
+    code, err = _cli(capsys, *args, "--out", str(tmp_path / "a"))
+    assert code == 2 and "unreadable checkpoint" in err
+    # a checkpoint of another network size
+    assert main([*args[:-8], "--set", "learning_starts=100", "actor_hidden=[8]",
+                 "critic_hidden=[16,16]", "eval_every=100", "eval_episodes=1",
+                 "max_episode_steps=60", "--out", str(tmp_path / "b")]) == 0
+    (tmp_path / "a" / "done.json").unlink(missing_ok=True)
+    _, other = latest_checkpoint(tmp_path / "b" / "checkpoints")
+    (ckpt / "agent.npz").write_bytes((other / "agent.npz").read_bytes())
+    code, err = _cli(capsys, *args, "--out", str(tmp_path / "a"))
+    assert code == 2 and "different state structure" in " ".join(err.split())
+
+
+class NaNRewardEnv(gymnasium.Env):
+    """Pendulum-shaped env whose reward turns NaN after 150 steps."""
+
+    observation_space = gymnasium.spaces.Box(-1, 1, (3,), np.float32)
+    action_space = gymnasium.spaces.Box(-1, 1, (1,), np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t = getattr(self, "t", 0)
+        return np.zeros(3, np.float32), {}
+
+    def step(self, action):
+        self.t += 1
+        return np.zeros(3, np.float32), float("nan") if self.t > 150 else 0.0, False, \
+            self.t % 50 == 0, {}
+
+
+gymnasium.register("pglab-test/NaNReward-v0", entry_point=NaNRewardEnv)
+
+
+def test_nan_losses_stop_the_run_with_a_message(tmp_path):
+    import dataclasses
+    s = dataclasses.replace(spec(tmp_path / "nan", [0]), env_id="pglab-test/NaNReward-v0")
+    # NaN rewards enter the buffer after step 150; the first check is the log row at 200.
+    with pytest.raises(TrainingDiverged, match="loss became nan at step 200 for seed 0"):
+        train(s, quiet=True)
+    assert not (tmp_path / "nan" / "done.json").exists()
+    assert latest_checkpoint(tmp_path / "nan" / "checkpoints") is None  # NaN never saved
+
+
+@pytest.mark.slow
+def test_sigkill_then_rerun_equals_an_uninterrupted_run(tmp_path):
+    args = ["train", "--algo", "td3", "--env", "Pendulum-v1", "--steps", "1500", "--quiet",
+            "--set", "learning_starts=200", "actor_hidden=[16,16]", "critic_hidden=[16,16]",
+            "eval_every=250", "eval_episodes=1", "max_episode_steps=70", "log_every=250"]
+    cmd = [sys.executable, "-m", "pglab.cli"]
+    subprocess.run([*cmd, *args, "--out", str(tmp_path / "ref")], check=True)
+    proc = subprocess.Popen([*cmd, *args, "--out", str(tmp_path / "run")])
+    deadline = time.time() + 120
+    while time.time() < deadline:
+        found = latest_checkpoint(tmp_path / "run" / "checkpoints")
+        if found and found[0] >= 500:
+            break
+        time.sleep(0.05)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert not (tmp_path / "run" / "done.json").exists()
+    subprocess.run([*cmd, *args, "--out", str(tmp_path / "run")], check=True)
+    strip = lambda rows: [{k: v for k, v in r.items()
+                           if k not in ("wall_time", "steps_per_second")} for r in rows]
+    for name in ("eval.csv", "train.csv"):
+        assert strip(read_csv(tmp_path / "ref" / name)) == strip(read_csv(tmp_path / "run" / name))
+    assert json.loads((tmp_path / "run" / "done.json").read_text())["step"] == 1500
+    assert list(read_csv(tmp_path / "run" / "eval.csv")[0]) == list(EVAL_COLUMNS)
