@@ -1,7 +1,8 @@
-"""`pglab demo`: the main job on its embedded default — today, the theory lab.
+"""`pglab demo`: the main job on its embedded default.
 
-It runs the four theory experiments at a scale that finishes in a few minutes on 2 cores and
-writes their plots, tables (CSV) and a short `report.md` under the output directory.
+It runs the theory experiments and a short deep-RL comparison at a scale that finishes in a
+few minutes on 2 cores and writes their plots, tables (CSV) and a short `report.md` under
+the output directory.
 """
 
 from __future__ import annotations
@@ -19,8 +20,9 @@ from pglab.progress import progress_bar, status
 
 @dataclass(frozen=True)
 class Demo:
-    """Run the theory demo: exact methods vs their bounds, vanilla vs natural gradients on the
-    two-state problem and the LQR, and Li et al.'s hard instance; plots and report.md."""
+    """Run the demo: exact methods vs their bounds, vanilla vs natural gradients on the
+    two-state problem and the LQR, Li et al.'s hard instance, and TD3 vs TD3-ALD on
+    Pendulum; plots and report.md."""
 
     out: Path = Path("demo-output")
     """output directory for plots, tables and report.md"""
@@ -114,7 +116,43 @@ def _hard(out, quiet):
             "regime and at |S| ≈ 50(1−γ)⁻⁶.", hard.table_rows(rows))
 
 
-SECTIONS = (_compare, _exact_vs_sampled, _two_state, _lqr, _hard)
+DEEP_STEPS, DEEP_SEEDS = 8_000, (0, 1)
+
+
+def _td3_vs_td3_ald(out, quiet):
+    import dataclasses
+    import shutil
+
+    from pglab.agents import agent_config
+    from pglab.results import learning_curve, plot_learning_curves
+    from pglab.training.offpolicy import LoopConfig, RunSpec, run_dirs, train
+
+    loop = LoopConfig(steps=DEEP_STEPS, learning_starts=1_000, eval_every=1_000,
+                      eval_episodes=3, log_every=1_000)
+    groups, rows = {}, []
+    for algo in ("td3", "td3-ald"):
+        cfg = dataclasses.replace(agent_config(algo), actor_hidden=(64, 64),
+                                  critic_hidden=(64, 64))
+        spec = RunSpec(algo, "Pendulum-v1", DEEP_SEEDS, out / "runs" / algo, cfg, loop)
+        shutil.rmtree(spec.out, ignore_errors=True)  # the demo shows today's code, always
+        train(spec, quiet=quiet)
+        groups[algo] = run_dirs(spec)
+        steps, mean, std = learning_curve(groups[algo])
+        rows.append({"agent": algo, "actor optimiser": cfg.actor_optimizer,
+                     "exploration": cfg.exploration, "final return": float(mean[-1]),
+                     "± std": float(std[-1]), "best mean return": float(mean.max())})
+    plot_learning_curves(groups, out / "td3_vs_td3_ald.png",
+                         title=f"Pendulum-v1, {len(DEEP_SEEDS)} seeds (band: ± ½ std)")
+    return ("td3_vs_td3_ald", "Deep agents: TD3 vs TD3-ALD on Pendulum-v1",
+            f"TD3 (Adam actor, Gaussian action noise σ = 0.1) against TD3-ALD (the same TD3 "
+            f"with the annealed RMSProp-preconditioned Langevin actor, β = 1e-4, r = 0.25, "
+            f"no action noise); (64, 64) networks, {DEEP_STEPS} env steps after 1000 random "
+            f"ones, evaluation every 1000 steps over 3 noiseless episodes, seeds "
+            f"{', '.join(map(str, DEEP_SEEDS))} trained together by one vmapped update. Run "
+            f"directories are under runs/.", rows)
+
+
+SECTIONS = (_compare, _exact_vs_sampled, _two_state, _lqr, _hard, _td3_vs_td3_ald)
 
 
 def main(cfg: Demo) -> int:
@@ -131,7 +169,7 @@ def main(cfg: Demo) -> int:
         if not cfg.quiet:
             console.print(f"[bold]demo[/]: {title} ({timings[stem]:.0f} s)")
 
-    lines = ["# pglab theory demo", "",
+    lines = ["# pglab demo", "",
              f"Made by `pglab demo --out {out}` in {sum(timings.values()):.0f} s "
              f"({', '.join(f'{k} {v:.0f} s' for k, v in timings.items())}).", ""]
     for title, text, png, table in sections:

@@ -11,7 +11,7 @@ import pytest
 from pglab.agents import PRESETS, SACConfig, TD3Config, agent_config, make_sac, make_td3
 from pglab.losses import clipped_double_q_target, smoothed_target_action, soft_q_target
 from pglab.networks import DeterministicActor, EnsembleCritic, tanh_gaussian_sample
-from pglab.optim import preconditioned_sgld
+from pglab.optim import PreconditionedSGLDState, preconditioned_sgld
 
 OBS, ACT, B = 3, 2, 16
 SMALL = dict(actor_hidden=(8, 8), critic_hidden=(8, 8), batch_size=B)
@@ -104,8 +104,10 @@ def test_td3_ald_actor_step_is_preconditioned_sgld_on_minus_dpg():
         return -jnp.mean(critic.apply(new.critic, b["obs"], actor.apply(p, b["obs"]))[0])
 
     grads = jax.grad(minus_j)(state.actor)
-    tx = preconditioned_sgld(cfg.actor_lr, cfg.beta, anneal_r=cfg.anneal_r,
-                             rms_decay=cfg.rms_decay, eps=cfg.rms_eps)
+    # The agent ravels the actor into one vector for speed; the step is the same elementwise.
+    tx = optax.flatten(preconditioned_sgld(cfg.actor_lr, cfg.beta, anneal_r=cfg.anneal_r,
+                                           rms_decay=cfg.rms_decay, eps=cfg.rms_eps))
+    assert isinstance(state.actor_opt, PreconditionedSGLDState)
     updates, _ = tx.update(grads, state.actor_opt)
     expected = optax.apply_updates(state.actor, updates)
     for got, want in zip(jax.tree_util.tree_leaves(new.actor), jax.tree_util.tree_leaves(expected)):

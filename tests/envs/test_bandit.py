@@ -10,8 +10,15 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 from pglab.envs.bandit import (
-    DEFAULT_BUMPS, ENV_ID, BanditConfig, ContinuousBanditEnv, bandit_study, bump_reward,
-    critic_value, dpg_gradient, plot_bandit, run_bandit,
+    ENV_ID,
+    BanditConfig,
+    ContinuousBanditEnv,
+    bandit_study,
+    bump_reward,
+    critic_value,
+    dpg_gradient,
+    plot_bandit,
+    run_bandit,
 )
 
 # 16 seeds: enough that the hit-rate gap asserted below is far from chance. During
@@ -32,17 +39,18 @@ def test_check_env_passes_and_id_is_registered():
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # the checker reports problems as warnings
         check_env(env.unwrapped)
-    obs, info = env.reset(seed=0)
+    obs, _ = env.reset(seed=0)
     assert obs.shape == (1,) and obs.dtype == np.float32 and np.all(obs == 0)
-    obs, r, terminated, truncated, info = env.step(np.array([0.6], np.float32))
+    obs, r, terminated, truncated, _ = env.step(np.array([0.6], np.float32))
     assert terminated and not truncated
     assert r == pytest.approx(float(bump_reward(0.6)))
     # Out-of-range actions are clipped to the interval before scoring.
     _, r_out, *_ = env.step(np.array([5.0], np.float32))
     assert r_out == pytest.approx(float(bump_reward(1.0)))
-    # A configurable interval passes the checker too (bar its advice on [-1, 1] ranges).
-    check_env(ContinuousBanditEnv(0.0, 2.0, ((0.5, 0.5, 0.3), (1.6, 1.0, 0.1))),
-              skip_render_check=True)
+    # A configurable interval passes the checker too, bar its advice to use [-1, 1].
+    with pytest.warns(UserWarning, match="symmetric and normalized"):
+        check_env(ContinuousBanditEnv(0.0, 2.0, ((0.5, 0.5, 0.3), (1.6, 1.0, 0.1))),
+                  skip_render_check=True)
 
 
 def test_maxima_are_where_stated_by_grid_search():

@@ -75,13 +75,23 @@ def actor_optimizer(kind: str, lr: float, *, rms_decay: float, rms_eps: float, b
     temperature, so configurations (a)/(b) and (c)–(e) differ only in the Langevin terms.
     """
     if kind == "adam":
-        return optax.adam(lr)
+        return adam(lr)
     if kind == "rmsprop":
-        return optax.rmsprop(lr, decay=rms_decay, eps=rms_eps, eps_in_sqrt=True)
+        return optax.flatten(optax.rmsprop(lr, decay=rms_decay, eps=rms_eps, eps_in_sqrt=True))
     if kind == "langevin":
-        return preconditioned_sgld(lr, beta, anneal_r=anneal_r, rms_decay=rms_decay,
-                                   eps=rms_eps)
+        return optax.flatten(preconditioned_sgld(lr, beta, anneal_r=anneal_r,
+                                                 rms_decay=rms_decay, eps=rms_eps))
     raise ValueError(f"actor_optimizer must be 'adam', 'rmsprop' or 'langevin', got {kind!r}")
+
+
+def adam(lr: float) -> optax.GradientTransformation:
+    """Adam over the parameters raveled into one vector.
+
+    Numerically the same as `optax.adam` leaf by leaf (every operation is elementwise), but
+    one fused kernel instead of several per leaf: on a CPU the per-kernel overhead, not the
+    arithmetic, is what small RL networks pay for (optax.flatten's own rationale).
+    """
+    return optax.flatten(optax.adam(lr))
 
 
 def no_op_episode_start(state: Any, done: jax.Array) -> Any:

@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from pglab.agents.base import Agent, f32, no_op_adapt, no_op_episode_start, polyak
+from pglab.agents.base import Agent, adam, f32, no_op_adapt, no_op_episode_start, polyak
 from pglab.config import check_choice, check_int, check_real, check_sizes
 from pglab.losses import soft_q_target
 from pglab.networks import (ACTIVATIONS, EnsembleCritic, TanhGaussianActor,
@@ -86,8 +86,8 @@ class SACState(NamedTuple):
 def make_sac(cfg: SACConfig, obs_dim: int, act_dim: int) -> Agent:
     actor_net = TanhGaussianActor(cfg.actor_hidden, act_dim, cfg.activation)
     critic_net = EnsembleCritic(cfg.critic_hidden, cfg.activation, cfg.n_critics)
-    actor_tx, critic_tx = optax.adam(cfg.actor_lr), optax.adam(cfg.critic_lr)
-    alpha_tx = optax.adam(cfg.alpha_lr)
+    actor_tx, critic_tx = adam(cfg.actor_lr), adam(cfg.critic_lr)
+    alpha_tx = optax.adam(cfg.alpha_lr)  # one scalar: nothing to ravel
     target_entropy = -float(act_dim) if cfg.target_entropy is None else cfg.target_entropy
 
     def init(key: jax.Array) -> SACState:

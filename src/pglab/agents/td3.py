@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from pglab.agents.base import (Agent, actor_optimizer, f32, no_op_adapt, no_op_episode_start,
+from pglab.agents.base import (Agent, actor_optimizer, adam, f32, no_op_adapt, no_op_episode_start,
                                polyak, with_key)
 from pglab.config import check_choice, check_int, check_real, check_sizes
 from pglab.exploration import (GaussianActionNoise, OrnsteinUhlenbeckNoise, action_distance,
@@ -167,7 +167,7 @@ def make_td3(cfg: TD3Config, obs_dim: int, act_dim: int) -> Agent:
     critic_net = EnsembleCritic(cfg.critic_hidden, cfg.activation, cfg.n_critics)
     actor_tx = actor_optimizer(cfg.actor_optimizer, cfg.actor_lr, rms_decay=cfg.rms_decay,
                                rms_eps=cfg.rms_eps, beta=cfg.beta, anneal_r=cfg.anneal_r)
-    critic_tx = optax.adam(cfg.critic_lr)
+    critic_tx = adam(cfg.critic_lr)
     uses_param_noise = cfg.exploration == "param"
 
     def init(key: jax.Array) -> TD3State:

@@ -14,13 +14,23 @@ RMSProp preconditioner — shared:
   β_t = β t^(−0.25). Exploration happens in the actor's parameter.
 
 `optax.rmsprop` (ε inside the square root) is exactly the drift of preconditioned SGLD, so
-the strategies differ only in *where* the noise enters. Action noise only ever shows the
-critic the σ-neighbourhood of θ: once θ sits on the local maximum the critic has no data
-from the global bump and its gradient vanishes there. The Langevin actor's noise is scaled
-by C^(−1/2), which grows where the critic's gradient is small — on a flat or converged
-maximum — so θ itself leaves the basin, the critic sees the rest of the interval, and the
-drift (which RMSProp makes ≈ η per step whatever the slope) carries θ up the higher bump,
-where the narrower, steeper peak keeps the noise small.
+the strategies differ only in *where* the noise enters. Why action noise stays local: the
+DPG actor does gradient ascent on r_w, so once θ sits on a maximum of r_w it stays there
+however good the critic is — noisy data can only move it through critic *errors*, and σ =
+0.1 shows the critic nothing of a bump 1.1 away. The Langevin actor's noise, √(2η) C^(−1/2)ξ,
+grows where the critic's gradient is small (C ≈ |∂r_w/∂a|/β_t), as on a broad, flat peak:
+θ itself leaves the basin, the critic learns wherever θ goes, and the drift (≈ η per step
+under RMSProp whatever the slope) carries θ up the higher bump, whose steep, narrow peak
+keeps the noise small. Roughly, the spread around a peak of curvature k is √(β_t/k): wide
+on the local bump (k ≈ 5.6), narrow on the global one (k ≈ 100), and annealing shrinks both.
+
+Measured with the defaults (`BanditConfig`; 10⁴ steps, tol = 0.1): over seeds 0–119 the
+Langevin actor ended on the global maximum in 82 % of runs (within 0.03 of a* on average)
+and the action-noise actor in none; every one of those ended on the local maximum. Over
+seeds 0–49, action noise with σ ∈ {0.05, 0.2, 0.3, 0.5, 1} (the paper's σ grid reaches 1)
+hit it in 0, 4, 14, 6 and 2 % of runs, and only through early critic errors. The Langevin
+actor needs a temperature far above the paper's MuJoCo grid (β ∈ 1e-4 … 1e-10): with
+β = 0.03 it hit it in 2 %, with 0.3 in 20 %, with 1 and 3 in 70 %; see `BanditConfig`.
 
 The environment is pure (deterministic, stateless, one step), so the study does not step
 `ContinuousBanditEnv` from Python: `reward_fn` *is* its step, and whole runs are one
@@ -43,8 +53,9 @@ import io
 import math
 import numbers
 import os
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, NamedTuple, Sequence
+from typing import Any, ClassVar, NamedTuple
 
 import flax.linen as nn
 import gymnasium as gym
@@ -58,17 +69,17 @@ from pglab.io import atomic_write
 from pglab.optim.sgld import preconditioned_sgld
 
 __all__ = [
-    "ENV_ID", "DEFAULT_BUMPS", "STRATEGIES", "bump_reward", "ContinuousBanditEnv",
-    "BanditConfig", "Critic", "critic_value", "dpg_gradient", "run_bandit", "bandit_study",
-    "plot_bandit",
+    "DEFAULT_BUMPS", "ENV_ID", "STRATEGIES", "BanditConfig", "ContinuousBanditEnv", "Critic",
+    "bandit_study", "bump_reward", "critic_value", "dpg_gradient", "plot_bandit", "run_bandit",
 ]
 
 ENV_ID = "pglab/ContinuousBandit-v0"
 
 # (centre, height, width) of each Gaussian bump. The local bump is broad and centred left of
-# the middle, so from θ₀ = 0 the slope points left (r'(0) ≈ −0.56 while the global bump
-# contributes ~1e-8): a greedy actor climbs the local peak. The global bump is twice as
-# high but 3x narrower and 1.1 away, far outside a σ = 0.1 action-noise neighbourhood.
+# the middle, so from θ₀ = 0 the slope points left (r'(0) ≈ −0.69 while the global bump
+# contributes ~1e-6): a greedy actor climbs the local peak. The global bump is twice as
+# high but 3x narrower and 1.1 away, far outside a σ = 0.1 action-noise neighbourhood;
+# between them r falls to ≈ 0.02 near a = 0.27.
 DEFAULT_BUMPS: tuple[tuple[float, float, float], ...] = ((-0.5, 0.5, 0.3), (0.6, 1.0, 0.1))
 
 STRATEGIES = ("action-noise", "langevin")
@@ -125,19 +136,18 @@ def _maxima(bumps, low: float, high: float) -> list[tuple[float, float]]:
     n = int(min(max(20 * (high - low) / w_min, 2001), 200_001))
     grid = np.linspace(low, high, n)
     r = bump_reward(grid, bumps)
+    left = np.concatenate([[-np.inf], r[:-1]])
+    right = np.concatenate([r[1:], [-np.inf]])
     found = []
-    for i in range(n):
-        left = r[i - 1] if i > 0 else -np.inf
-        right = r[i + 1] if i < n - 1 else -np.inf
-        if r[i] > left and r[i] >= right:
-            if 0 < i < n - 1:
-                res = minimize_scalar(lambda x: -float(bump_reward(x, bumps)),
-                                      bounds=(grid[i - 1], grid[i + 1]), method="bounded",
-                                      options={"xatol": 1e-12})
-                a = float(res.x)
-            else:
-                a = float(grid[i])
-            found.append((a, float(bump_reward(a, bumps))))
+    for i in np.flatnonzero((r > left) & (r >= right)):
+        if 0 < i < n - 1:
+            res = minimize_scalar(lambda x: -float(bump_reward(x, bumps)),
+                                  bounds=(grid[i - 1], grid[i + 1]), method="bounded",
+                                  options={"xatol": 1e-12})
+            a = float(res.x)
+        else:  # r decreases into the interval: the boundary itself is a local maximum
+            a = float(grid[i])
+        found.append((a, float(bump_reward(a, bumps))))
     return found
 
 
@@ -170,7 +180,7 @@ class ContinuousBanditEnv(gym.Env):
         Dynamics", §4.
     """
 
-    metadata = {"render_modes": []}
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": []}
 
     def __init__(self, low: float = -1.0, high: float = 1.0,
                  bumps: Sequence[tuple[float, float, float]] = DEFAULT_BUMPS,
@@ -205,7 +215,7 @@ class ContinuousBanditEnv(gym.Env):
         return self._obs.copy(), {}
 
     def step(self, action):
-        # Out-of-range actions are clipped rather than rejected, as MuJoCo envs do in effect.
+        # Out-of-range actions are clipped, not rejected: exploration noise may overshoot.
         a = float(np.clip(np.asarray(action, dtype=np.float64).reshape(-1)[0],
                           self.low, self.high))
         r = float(self.reward_fn(a))
@@ -243,10 +253,14 @@ class BanditConfig:
     §10); σ = 0.1 is TD3's exploration noise. The paper's main text gives no actor learning
     rate; η = 3e-3 lets θ cross the interval (≈ η per step under RMSProp) in a few hundred
     steps. β = 1.5 is far above the paper's MuJoCo grid (1e-4 … 1e-10): here the critic's
-    slopes are O(1) and the noise std per step is ≈ √(2ηβ_t / |∂r_w/∂a|), so at β ≲ 0.1 the
-    Langevin actor almost never leaves the local basin (0–5 % of seeds). β_1 = 1.5 annealed
+    slopes are O(1) and the noise std per step is ≈ √(2ηβ_t / |∂r_w/∂a|), so at β = 0.03
+    the Langevin actor almost never leaves the local basin (2 % of 50 seeds reach a*; 20 %
+    at β = 0.3, 70 % at β = 1 and at β = 3, 82 % at 1.5 over 120 seeds). β_1 = 1.5 annealed
     by t^(−0.25) over 10⁴ steps ends at β_T ≈ 0.15: hot enough early to leave the broad
-    local bump, cold enough late to stay within ~0.04 of the narrow global one.
+    local bump, cold enough late to stay within ~0.03 of the narrow global one. Shorter runs
+    cool less (6000 steps: ~72 %); a faster actor (η = 1e-2) outruns the critic, and its
+    first steps then follow the random initial critic, which lands even action noise on the
+    global bump in ~30 % of seeds.
     """
 
     steps: int = 10_000
@@ -440,6 +454,8 @@ def _step(cfg: BanditConfig, state: _State, _: Any):
     g = -dpg_gradient(critic, state.theta, cfg.hidden)
     u_rms, rms_state = rms.update(g, state.rms, state.theta)
     u_sgld, sgld_state = sgld.update(g, state.sgld, state.theta)
+    # Both optimiser states advance on the same gradient; only the selected update moves θ,
+    # so the other state is inert (neither feeds back into anything).
     u = jnp.where(state.langevin, u_sgld, u_rms)
     # Projection onto the interval keeps a = θ a valid action; a clip inside r_w(clip(θ))
     # would instead zero the gradient and strand θ outside.
@@ -475,7 +491,8 @@ def _check_seeds(seeds: Any) -> np.ndarray:
 def _check_strategies(strategies: Sequence[str]) -> tuple[str, ...]:
     strategies = tuple(strategies)
     if not strategies or any(s not in STRATEGIES for s in strategies):
-        raise ValueError(f"strategy must be one of {STRATEGIES}, got {strategies!r}")
+        raise ValueError(f"strategies must be a non-empty sequence drawn from {STRATEGIES}, "
+                         f"got {strategies!r}")
     return strategies
 
 
@@ -499,7 +516,7 @@ def _simulate(cfg: BanditConfig, strategies: tuple[str, ...],
             "final_action": final,
             "final_reward": bump_reward(final.astype(np.float64), cfg.bumps),
             "reached_global": np.abs(final.astype(np.float64) - a_star) < cfg.tol,
-            "critic": jax.tree_util.tree_map(lambda x: x[rows], critic),
+            "critic": jax.tree_util.tree_map(lambda x, rows=rows: x[rows], critic),
         }
     return out
 
@@ -540,9 +557,10 @@ def run_bandit(strategy: str, seed: int, config: BanditConfig | None = None,
         Dynamics", §4 and eq. 12.
     """
     cfg = _config(config, overrides)
-    if not isinstance(strategy, str):
+    if strategy not in STRATEGIES:
         raise ValueError(f"strategy must be one of {STRATEGIES}, got {strategy!r}")
-    if isinstance(seed, bool) or not isinstance(seed, numbers.Integral):
+    if isinstance(seed, bool) or not isinstance(seed, numbers.Integral) \
+            or not 0 <= seed < 2 ** 32:
         raise ValueError(f"seed must be an int in [0, 2**32), got {seed!r}")
     out = _simulate(cfg, _check_strategies([strategy]), _check_seeds([seed]))[strategy]
     a_star, r_star = cfg.env().global_max

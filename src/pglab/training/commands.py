@@ -48,6 +48,8 @@ class Train:
     """Continue the run(s) in --out with the options they were started with (--steps may grow)."""
     quiet: bool = False
     """No progress bar."""
+    tensorboard: bool = False
+    """Also write TensorBoard scalars to RUN/tensorboard/ (pip install 'pglab[tensorboard]')."""
 
 
 def _load_yaml(path: Path) -> dict:
@@ -133,7 +135,7 @@ def build_spec(cfg: Train):
                                       ("eval_episodes", cfg.eval_episodes)) if v is not None}
     loop = apply_overrides(loop, loop_changes, source="option")
     return RunSpec(algo=algo, env_id=env, seeds=seeds, out=cfg.out, agent=agent, loop=loop,
-                   preset=preset)
+                   preset=preset, tensorboard=cfg.tensorboard)
 
 
 def _resume_spec(cfg: Train):
@@ -158,7 +160,8 @@ def _resume_spec(cfg: Train):
                            source=f"{out}/config.json")
     seeds = tuple(sorted(int(c["seed"]) for c in configs))
     return RunSpec(algo=first["algo"], env_id=first["env_id"], seeds=seeds, out=out,
-                   agent=agent, loop=loop, preset=first.get("preset"), seed_dirs=seed_dirs)
+                   agent=agent, loop=loop, preset=first.get("preset"), seed_dirs=seed_dirs,
+                   tensorboard=cfg.tensorboard)
 
 
 def train(cfg: Train) -> int:

@@ -112,6 +112,8 @@ class RunSpec:
     preset: str | None = None
     seed_dirs: bool | None = None
     """Put each seed in out/seed=S/; None means exactly when there are several seeds."""
+    tensorboard: bool = False
+    """Also write TensorBoard scalars to RUN/tensorboard/ (needs pip install 'pglab[tensorboard]')."""
 
     def __post_init__(self):
         if self.algo not in ALGORITHMS:
@@ -350,6 +352,16 @@ def _check_finite(metrics: dict, step: int, lanes: Sequence[Lane]) -> None:
                     f"with other settings in a new --out")
 
 
+def _tensorboard_writers(lanes: Sequence[Lane]) -> list:
+    try:
+        from tensorboardX import SummaryWriter
+    except ImportError:
+        raise ValueError("--tensorboard needs the TensorBoard extra: pip install "
+                         "'pglab[tensorboard]' (tensorboardX); CSV logs are always written"
+                         ) from None
+    return [SummaryWriter(str(lane.run_dir / "tensorboard")) for lane in lanes]
+
+
 def _ready_lanes(spec: RunSpec, dirs: list[Path]) -> list[tuple[int, Path, str]]:
     out = []
     for seed, d in zip(spec.seeds, dirs):
@@ -364,6 +376,8 @@ def train(spec: RunSpec, quiet: bool = False) -> list[dict]:
     Returns one summary per seed (the contents of its done.json).
     """
     dirs = run_dirs(spec)
+    if spec.tensorboard:
+        _tensorboard_writers([])  # a missing extra fails before anything is written
     # Validate the env and the agent before any run directory is created.
     probe = make_env(spec.env_id, spec.seeds[0])
     env_spec = continuous_spec(probe, spec.algo.upper())
@@ -425,12 +439,18 @@ def _train_group(spec: RunSpec, members: list[tuple[int, Path]], start: int, env
 
     last_metrics: dict[str, Any] = {}
     last_eval = ["–"]
+    writers = _tensorboard_writers(lanes) if spec.tensorboard else [None] * len(lanes)
 
     def do_eval(step: int) -> None:
         results = evaluate(progs.act, states, lanes, loop.eval_episodes, loop.eval_seed_offset)
         for lane, (mean, std, length) in zip(lanes, results):
             lane.eval_log.append({"step": step, "return_mean": mean, "return_std": std,
                                   "episode_length_mean": length, "wall_time": wall()})
+        for w, (mean, _, length) in zip(writers, results):
+            if w is not None:
+                w.add_scalar("eval/return_mean", mean, step)
+                w.add_scalar("eval/episode_length_mean", length, step)
+                w.flush()
         last_eval[0] = f"{np.mean([r[0] for r in results]):.1f}"
 
     log_mark = [start, time.perf_counter()]
@@ -454,7 +474,10 @@ def _train_group(spec: RunSpec, members: list[tuple[int, Path]], start: int, env
                 if k in TRAIN_COLUMNS:
                     row[k] = float(v[i])
             lane.train_log.append(row)
-
+            if writers[i] is not None:
+                for k, v in row.items():
+                    if k != "step" and v is not None:
+                        writers[i].add_scalar(f"train/{k}", v, step)
     def do_checkpoint(step: int) -> None:
         # Never persist a diverged state: a resume would only diverge again.
         _check_finite({k: np.asarray(v) for k, v in jax.device_get(last_metrics).items()},
@@ -528,6 +551,8 @@ def _train_group(spec: RunSpec, members: list[tuple[int, Path]], start: int, env
                    "evaluations": len(rows), "wall_time": wall(),
                    "finished": datetime.now(timezone.utc).isoformat(timespec="seconds")}
         write_done(lane.run_dir, summary)
+        if writers[lanes.index(lane)] is not None:
+            writers[lanes.index(lane)].close()
         lane.env.close()
         lane.eval_env.close()
         summaries.append(summary)

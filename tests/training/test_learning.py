@@ -1,0 +1,37 @@
+"""Learning tests: the agents solve Pendulum-v1 within a CI budget (thresholds, 2 seeds).
+
+A random policy scores about −1200 to −1500 on Pendulum; −400 is well on the way to the
+solved ≈ −150. Settings: (64, 64) networks, 1000 warm-up steps, otherwise the algorithms'
+defaults. Measured here (seeds 0, 1): TD3 best evaluations −149 / −217 within 12.5k steps,
+TD3-ALD (β = 1e-4, no action noise) −170 / −218, SAC −169 at 10k (seed 0).
+"""
+
+import csv
+import dataclasses
+
+import pytest
+
+from pglab.agents import agent_config
+from pglab.training.offpolicy import LoopConfig, RunSpec, train
+
+LOOP = LoopConfig(steps=12_500, learning_starts=1_000, eval_every=2_500, eval_episodes=5,
+                  log_every=2_500)
+
+
+def best_returns(out, seeds):
+    best = []
+    for s in seeds:
+        with open(out / f"seed={s}" / "eval.csv") as f:
+            best.append(max(float(r["return_mean"]) for r in csv.DictReader(f)))
+    return best
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("algo", ["td3", "td3-ald", "sac"])
+def test_agent_learns_pendulum(tmp_path, algo):
+    cfg = dataclasses.replace(agent_config(algo), actor_hidden=(64, 64),
+                              critic_hidden=(64, 64))
+    loop = LOOP if algo != "sac" else dataclasses.replace(LOOP, steps=10_000)
+    train(RunSpec(algo, "Pendulum-v1", (0, 1), tmp_path, cfg, loop), quiet=True)
+    best = best_returns(tmp_path, (0, 1))
+    assert sum(best) / 2 > -400, best
