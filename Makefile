@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test benchmark clean
+.PHONY: demo test benchmark bench-peers benchmark-offpolicy clean
 
 $(BIN)/python:
 	$(shell command -v $(PYTHON) >/dev/null 2>&1 && echo $(PYTHON) || echo python3) -m venv $(VENV)
@@ -24,5 +24,19 @@ test: $(STAMP)
 benchmark: $(STAMP)
 	$(BIN)/python benchmarks/theory_speed.py
 
+# Peers for the deep-RL benchmarks (Stable-Baselines3 on torch) live in their own venv:
+# torch is never a pglab dependency.
+BENCH := .venv-bench
+
+$(BENCH)/.installed: benchmarks/requirements-peers.txt
+	$(shell command -v $(PYTHON) >/dev/null 2>&1 && echo $(PYTHON) || echo python3) -m venv $(BENCH)
+	$(BENCH)/bin/pip install --quiet -r benchmarks/requirements-peers.txt
+	touch $@
+
+bench-peers: $(BENCH)/.installed
+
+benchmark-offpolicy: $(STAMP) $(BENCH)/.installed
+	$(BIN)/python benchmarks/offpolicy_speed.py --torch-threads 0,1
+
 clean:
-	rm -rf $(VENV) demo-output .pytest_cache
+	rm -rf $(VENV) $(BENCH) demo-output .pytest_cache

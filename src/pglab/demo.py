@@ -116,7 +116,7 @@ def _hard(out, quiet):
             "regime and at |S| ≈ 50(1−γ)⁻⁶.", hard.table_rows(rows))
 
 
-DEEP_STEPS, DEEP_SEEDS = 8_000, (0, 1)
+DEEP_STEPS, DEEP_SEEDS = 6_000, (0, 1)
 
 
 def _td3_vs_td3_ald(out, quiet):
@@ -152,7 +152,28 @@ def _td3_vs_td3_ald(out, quiet):
             f"directories are under runs/.", rows)
 
 
-SECTIONS = (_compare, _exact_vs_sampled, _two_state, _lqr, _hard, _td3_vs_td3_ald)
+def _bandit(out, quiet):
+    from pglab.envs import bandit
+
+    with status("continuous bandit: Langevin actor vs action noise", quiet):
+        study = bandit.bandit_study(seeds=20)
+    bandit.plot_bandit(study, out / "bandit.png")
+    cfg = study["config"]
+    rows = [{"strategy": name, "seeds": len(study["seeds"]),
+             "reached global max": float(res["hit_rate"]),
+             "mean final action": float(res["final_action"].mean())}
+            for name, res in study["results"].items()]
+    return ("bandit", "The TD3-ALD paper's continuous bandit: Langevin actor vs action noise",
+            f"r(a) has a broad local maximum at −0.5 and a narrow global one at "
+            f"{study['a_star']:.3f}; the actor a = θ starts at θ₀ = {cfg['theta0']} and follows "
+            f"the gradient of a learned critic. Action noise (σ = {cfg['sigma']}) perturbs the "
+            f"collected action and an RMSProp actor settles on the local maximum; the "
+            f"preconditioned Langevin actor (β = {cfg['beta']}, annealed t^(−{cfg['anneal_r']})) "
+            f"collects with the unperturbed action and explores through its own update. "
+            f"{cfg['steps']} steps, 20 seeds.", rows)
+
+
+SECTIONS = (_compare, _exact_vs_sampled, _two_state, _lqr, _hard, _bandit, _td3_vs_td3_ald)
 
 
 def main(cfg: Demo) -> int:

@@ -63,12 +63,15 @@ def test_td3_critic_loss_equals_independent_computation():
     cfg, agent, state = _td3(policy_noise=0.0)
     b = batch()
     _, metrics = agent.update(state, b, False)
+    # Independent networks, fed the nested view of the agent's flat parameter vectors.
     actor = DeterministicActor(cfg.actor_hidden, ACT, cfg.activation)
     critic = EnsembleCritic(cfg.critic_hidden, cfg.activation, 2)
-    a2 = actor.apply(state.target_actor, b["next_obs"])
-    q2 = np.asarray(critic.apply(state.target_critic, b["next_obs"], a2))
+    as_tree = agent.networks["actor"].tree
+    ctree = agent.networks["critic"].tree
+    a2 = actor.apply(as_tree(state.target_actor), b["next_obs"])
+    q2 = np.asarray(critic.apply(ctree(state.target_critic), b["next_obs"], a2))
     y = np.asarray(b["reward"]) + cfg.gamma * (1 - np.asarray(b["terminated"])) * q2.min(0)
-    q = np.asarray(critic.apply(state.critic, b["obs"], b["action"]))
+    q = np.asarray(critic.apply(ctree(state.critic), b["obs"], b["action"]))
     expected = ((q[0] - y) ** 2).mean() + ((q[1] - y) ** 2).mean()
     np.testing.assert_allclose(metrics["critic_loss"], expected, rtol=1e-5)
 
@@ -99,14 +102,15 @@ def test_td3_ald_actor_step_is_preconditioned_sgld_on_minus_dpg():
     new, metrics = agent.update(state, b, True)
     actor = DeterministicActor(cfg.actor_hidden, ACT, cfg.activation)
     critic = EnsembleCritic(cfg.critic_hidden, cfg.activation, 2)
+    as_tree, ctree = agent.networks["actor"].tree, agent.networks["critic"].tree
 
     def minus_j(p):
-        return -jnp.mean(critic.apply(new.critic, b["obs"], actor.apply(p, b["obs"]))[0])
+        return -jnp.mean(critic.apply(ctree(new.critic), b["obs"], actor.apply(as_tree(p),
+                                                                               b["obs"]))[0])
 
-    grads = jax.grad(minus_j)(state.actor)
-    # The agent ravels the actor into one vector for speed; the step is the same elementwise.
-    tx = optax.flatten(preconditioned_sgld(cfg.actor_lr, cfg.beta, anneal_r=cfg.anneal_r,
-                                           rms_decay=cfg.rms_decay, eps=cfg.rms_eps))
+    grads = jax.grad(minus_j)(state.actor)  # the agent keeps the actor as one flat vector
+    tx = preconditioned_sgld(cfg.actor_lr, cfg.beta, anneal_r=cfg.anneal_r,
+                             rms_decay=cfg.rms_decay, eps=cfg.rms_eps)
     assert isinstance(state.actor_opt, PreconditionedSGLDState)
     updates, _ = tx.update(grads, state.actor_opt)
     expected = optax.apply_updates(state.actor, updates)
@@ -147,9 +151,10 @@ def test_param_noise_adapts_the_right_way_and_reperturbs_per_episode():
     kept = agent.on_episode_start(state, jnp.asarray(False))
     fresh = agent.on_episode_start(state, jnp.asarray(True))
     flat = jax.tree_util.tree_flatten_with_path
-    for (path, a), (_, b0), (_, c) in zip(flat(kept.param_noise.perturbed)[0],
-                                          flat(state.param_noise.perturbed)[0],
-                                          flat(fresh.param_noise.perturbed)[0]):
+    tree = agent.networks["actor"].tree
+    for (path, a), (_, b0), (_, c) in zip(flat(tree(kept.param_noise.perturbed))[0],
+                                          flat(tree(state.param_noise.perturbed))[0],
+                                          flat(tree(fresh.param_noise.perturbed))[0]):
         np.testing.assert_array_equal(a, b0)
         if "LayerNorm" in jax.tree_util.keystr(path):
             np.testing.assert_array_equal(c, b0)  # layer norm is never perturbed

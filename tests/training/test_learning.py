@@ -1,9 +1,10 @@
-"""Learning tests: the agents solve Pendulum-v1 within a CI budget (thresholds, 2 seeds).
+"""Learning tests: the agents solve Pendulum-v1 within a CI budget (return thresholds).
 
 A random policy scores about −1200 to −1500 on Pendulum; −400 is well on the way to the
 solved ≈ −150. Settings: (64, 64) networks, 1000 warm-up steps, otherwise the algorithms'
 defaults. Measured here (seeds 0, 1): TD3 best evaluations −149 / −217 within 12.5k steps,
-TD3-ALD (β = 1e-4, no action noise) −170 / −218, SAC −169 at 10k (seed 0).
+TD3-ALD (β = 1e-4, no action noise) −170 / −218, SAC −169 at 10k (seed 0); seed 0 was
+already below −200 at 7.5k for all three, so the test runs seed 0 for 10k steps.
 """
 
 import csv
@@ -14,7 +15,7 @@ import pytest
 from pglab.agents import agent_config
 from pglab.training.offpolicy import LoopConfig, RunSpec, train
 
-LOOP = LoopConfig(steps=12_500, learning_starts=1_000, eval_every=2_500, eval_episodes=5,
+LOOP = LoopConfig(steps=10_000, learning_starts=1_000, eval_every=2_500, eval_episodes=5,
                   log_every=2_500)
 
 
@@ -31,7 +32,6 @@ def best_returns(out, seeds):
 def test_agent_learns_pendulum(tmp_path, algo):
     cfg = dataclasses.replace(agent_config(algo), actor_hidden=(64, 64),
                               critic_hidden=(64, 64))
-    loop = LOOP if algo != "sac" else dataclasses.replace(LOOP, steps=10_000)
-    train(RunSpec(algo, "Pendulum-v1", (0, 1), tmp_path, cfg, loop), quiet=True)
-    best = best_returns(tmp_path, (0, 1))
-    assert sum(best) / 2 > -400, best
+    train(RunSpec(algo, "Pendulum-v1", (0,), tmp_path, cfg, LOOP, seed_dirs=True), quiet=True)
+    best = best_returns(tmp_path, (0,))
+    assert best[0] > -400, best

@@ -156,13 +156,12 @@ def test_foreign_or_damaged_checkpoint_is_a_clear_error(capsys, tmp_path):
     (ckpt / "agent.npz").write_bytes(b"not a checkpoint")
     code, err = _cli(capsys, *args, "--out", str(tmp_path / "a"))
     assert code == 2 and "unreadable checkpoint" in err
-    # a checkpoint of another network size
-    assert main([*args[:-8], "--set", "learning_starts=100", "actor_hidden=[8]",
-                 "critic_hidden=[16,16]", "eval_every=100", "eval_episodes=1",
-                 "max_episode_steps=60", "--out", str(tmp_path / "b")]) == 0
-    (tmp_path / "a" / "done.json").unlink(missing_ok=True)
-    _, other = latest_checkpoint(tmp_path / "b" / "checkpoints")
-    (ckpt / "agent.npz").write_bytes((other / "agent.npz").read_bytes())
+    # a checkpoint of another network size, written in the right format
+    from pglab.training.checkpoint import save_pytree
+    other = spec(tmp_path / "unused", [0], actor_hidden=(8,))
+    progs = programs(other.algo, other.agent, 3, 1)
+    save_pytree(jax.tree_util.tree_map(lambda x: x[0], progs.init(np.zeros(1, np.uint32))),
+                ckpt / "agent.npz")
     code, err = _cli(capsys, *args, "--out", str(tmp_path / "a"))
     assert code == 2 and "different state structure" in " ".join(err.split())
 

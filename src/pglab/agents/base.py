@@ -35,6 +35,7 @@ class Agent(NamedTuple):
         policy_delay: update_actor is True on every `policy_delay`-th update.
         uses_param_noise: whether `on_episode_start` / `adapt_exploration` do anything.
         adapt_every: env steps between parameter-noise adaptations.
+        networks: name -> `FlatModule` (the state holds flat parameter vectors).
     """
 
     config: Any
@@ -48,6 +49,7 @@ class Agent(NamedTuple):
     policy_delay: int = 1
     uses_param_noise: bool = False
     adapt_every: int = 50
+    networks: dict = {}
 
 
 def polyak(target: Any, online: Any, tau: float) -> Any:
@@ -75,23 +77,13 @@ def actor_optimizer(kind: str, lr: float, *, rms_decay: float, rms_eps: float, b
     temperature, so configurations (a)/(b) and (c)–(e) differ only in the Langevin terms.
     """
     if kind == "adam":
-        return adam(lr)
+        return optax.adam(lr)
     if kind == "rmsprop":
-        return optax.flatten(optax.rmsprop(lr, decay=rms_decay, eps=rms_eps, eps_in_sqrt=True))
+        return optax.rmsprop(lr, decay=rms_decay, eps=rms_eps, eps_in_sqrt=True)
     if kind == "langevin":
-        return optax.flatten(preconditioned_sgld(lr, beta, anneal_r=anneal_r,
-                                                 rms_decay=rms_decay, eps=rms_eps))
+        return preconditioned_sgld(lr, beta, anneal_r=anneal_r, rms_decay=rms_decay,
+                                   eps=rms_eps)
     raise ValueError(f"actor_optimizer must be 'adam', 'rmsprop' or 'langevin', got {kind!r}")
-
-
-def adam(lr: float) -> optax.GradientTransformation:
-    """Adam over the parameters raveled into one vector.
-
-    Numerically the same as `optax.adam` leaf by leaf (every operation is elementwise), but
-    one fused kernel instead of several per leaf: on a CPU the per-kernel overhead, not the
-    arithmetic, is what small RL networks pay for (optax.flatten's own rationale).
-    """
-    return optax.flatten(optax.adam(lr))
 
 
 def no_op_episode_start(state: Any, done: jax.Array) -> Any:

@@ -18,10 +18,10 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from pglab.agents.base import Agent, adam, f32, no_op_adapt, no_op_episode_start, polyak
+from pglab.agents.base import Agent, f32, no_op_adapt, no_op_episode_start, polyak
 from pglab.config import check_choice, check_int, check_real, check_sizes
 from pglab.losses import soft_q_target
-from pglab.networks import (ACTIVATIONS, EnsembleCritic, TanhGaussianActor,
+from pglab.networks import (ACTIVATIONS, EnsembleCritic, TanhGaussianActor, flat_module,
                             tanh_gaussian_mode, tanh_gaussian_sample)
 
 
@@ -84,17 +84,18 @@ class SACState(NamedTuple):
 
 
 def make_sac(cfg: SACConfig, obs_dim: int, act_dim: int) -> Agent:
-    actor_net = TanhGaussianActor(cfg.actor_hidden, act_dim, cfg.activation)
-    critic_net = EnsembleCritic(cfg.critic_hidden, cfg.activation, cfg.n_critics)
-    actor_tx, critic_tx = adam(cfg.actor_lr), adam(cfg.critic_lr)
+    obs0, act0 = jnp.zeros((1, obs_dim), jnp.float32), jnp.zeros((1, act_dim), jnp.float32)
+    actor_net = flat_module(TanhGaussianActor(cfg.actor_hidden, act_dim, cfg.activation), obs0)
+    critic_net = flat_module(EnsembleCritic(cfg.critic_hidden, cfg.activation, cfg.n_critics),
+                             obs0, act0)
+    actor_tx, critic_tx = optax.adam(cfg.actor_lr), optax.adam(cfg.critic_lr)
     alpha_tx = optax.adam(cfg.alpha_lr)  # one scalar: nothing to ravel
     target_entropy = -float(act_dim) if cfg.target_entropy is None else cfg.target_entropy
 
     def init(key: jax.Array) -> SACState:
         k_actor, k_critic, key = jax.random.split(key, 3)
-        obs, act = jnp.zeros((1, obs_dim), jnp.float32), jnp.zeros((1, act_dim), jnp.float32)
-        actor = actor_net.init(k_actor, obs)
-        critic = critic_net.init(k_critic, obs, act)
+        actor = actor_net.init(k_actor, obs0)
+        critic = critic_net.init(k_critic, obs0, act0)
         log_alpha = f32(jnp.log(cfg.initial_alpha))
         return SACState(actor, critic, critic, log_alpha, actor_tx.init(actor),
                         critic_tx.init(critic), alpha_tx.init(log_alpha), key)
@@ -154,4 +155,5 @@ def make_sac(cfg: SACConfig, obs_dim: int, act_dim: int) -> Agent:
         return None
 
     return Agent(cfg, init, act, explore, update, no_op_episode_start, no_op_adapt,
-                 action_noise, policy_delay=1)
+                 action_noise, policy_delay=1,
+                 networks={"actor": actor_net, "critic": critic_net})

@@ -22,13 +22,13 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from pglab.agents.base import (Agent, actor_optimizer, adam, f32, no_op_adapt, no_op_episode_start,
+from pglab.agents.base import (Agent, actor_optimizer, f32, no_op_adapt, no_op_episode_start,
                                polyak, with_key)
 from pglab.config import check_choice, check_int, check_real, check_sizes
 from pglab.exploration import (GaussianActionNoise, OrnsteinUhlenbeckNoise, action_distance,
                                adapted_stddev, perturb_params)
 from pglab.losses import clipped_double_q_target, smoothed_target_action
-from pglab.networks import ACTIVATIONS, DeterministicActor, EnsembleCritic
+from pglab.networks import ACTIVATIONS, DeterministicActor, EnsembleCritic, flat_module
 
 EXPLORATION = ("none", "gaussian", "ou", "param")
 ACTOR_OPTIMIZERS = ("adam", "rmsprop", "langevin")
@@ -151,6 +151,8 @@ class ParamNoise(NamedTuple):
 
 
 class TD3State(NamedTuple):
+    """Networks are flat parameter vectors (see `pglab.networks.FlatModule`)."""
+
     actor: Any
     critic: Any
     target_actor: Any
@@ -163,22 +165,24 @@ class TD3State(NamedTuple):
 
 def make_td3(cfg: TD3Config, obs_dim: int, act_dim: int) -> Agent:
     """Build the agent's pure functions for observation/action dimensions (o, a)."""
-    actor_net = DeterministicActor(cfg.actor_hidden, act_dim, cfg.activation, cfg.layer_norm)
-    critic_net = EnsembleCritic(cfg.critic_hidden, cfg.activation, cfg.n_critics)
+    obs0, act0 = jnp.zeros((1, obs_dim), jnp.float32), jnp.zeros((1, act_dim), jnp.float32)
+    actor_net = flat_module(DeterministicActor(cfg.actor_hidden, act_dim, cfg.activation,
+                                               cfg.layer_norm), obs0)
+    critic_net = flat_module(EnsembleCritic(cfg.critic_hidden, cfg.activation, cfg.n_critics),
+                             obs0, act0)
     actor_tx = actor_optimizer(cfg.actor_optimizer, cfg.actor_lr, rms_decay=cfg.rms_decay,
                                rms_eps=cfg.rms_eps, beta=cfg.beta, anneal_r=cfg.anneal_r)
-    critic_tx = adam(cfg.critic_lr)
+    critic_tx = optax.adam(cfg.critic_lr)
     uses_param_noise = cfg.exploration == "param"
 
     def init(key: jax.Array) -> TD3State:
         k_actor, k_critic, k_opt, k_noise, key = jax.random.split(key, 5)
-        obs, act = jnp.zeros((1, obs_dim), jnp.float32), jnp.zeros((1, act_dim), jnp.float32)
-        actor = actor_net.init(k_actor, obs)
-        critic = critic_net.init(k_critic, obs, act)
+        actor = actor_net.init(k_actor, obs0)
+        critic = critic_net.init(k_critic, obs0, act0)
         noise: ParamNoise | tuple = ()
         if uses_param_noise:
             noise = ParamNoise(f32(cfg.exploration_sigma),
-                               perturb_params(actor, k_noise, f32(cfg.exploration_sigma)))
+                               perturb(actor, k_noise, f32(cfg.exploration_sigma)))
         return TD3State(actor, critic, actor, critic, with_key(actor_tx.init(actor), k_opt),
                         critic_tx.init(critic), key, noise)
 
@@ -226,18 +230,21 @@ def make_td3(cfg: TD3Config, obs_dim: int, act_dim: int) -> Agent:
             target_actor=polyak(state.target_actor, actor, cfg.tau),
             target_critic=polyak(state.target_critic, critic, cfg.tau)), metrics
 
+    def perturb(flat: jax.Array, key: jax.Array, sigma: jax.Array) -> jax.Array:
+        # Layer-aware (layer norm is skipped), so it works on the nested view.
+        return actor_net.ravel(perturb_params(actor_net.tree(flat), key, sigma))
+
     def on_episode_start(state: TD3State, done: jax.Array) -> TD3State:
         # Plappert et al. draw a new perturbation of the *current* actor at each episode.
         key, sub = jax.random.split(state.key)
-        fresh = perturb_params(state.actor, sub, state.param_noise.stddev)
-        perturbed = jax.tree_util.tree_map(lambda new, old: jnp.where(done, new, old), fresh,
-                                           state.param_noise.perturbed)
+        fresh = perturb(state.actor, sub, state.param_noise.stddev)
+        perturbed = jnp.where(done, fresh, state.param_noise.perturbed)
         return state._replace(key=key, param_noise=state.param_noise._replace(perturbed=perturbed))
 
     def adapt_exploration(state: TD3State, obs: jax.Array):
         key, sub = jax.random.split(state.key)
         sigma = state.param_noise.stddev
-        probe = perturb_params(state.actor, sub, sigma)
+        probe = perturb(state.actor, sub, sigma)
         distance = action_distance(actor_net.apply(state.actor, obs),
                                    actor_net.apply(probe, obs))
         sigma = adapted_stddev(sigma, distance, cfg.param_noise_target,
@@ -258,4 +265,5 @@ def make_td3(cfg: TD3Config, obs_dim: int, act_dim: int) -> Agent:
                  adapt_exploration if uses_param_noise else no_op_adapt,
                  action_noise, policy_delay=cfg.policy_delay,
                  uses_param_noise=uses_param_noise,
-                 adapt_every=cfg.param_noise_adapt_every)
+                 adapt_every=cfg.param_noise_adapt_every,
+                 networks={"actor": actor_net, "critic": critic_net})

@@ -18,3 +18,6 @@ __all__ = ["EnvSpec", "continuous_spec", "freeze_obs_normalization", "list_env_i
 from pglab.envs.state import env_state, restore_env_state, supports_state
 
 __all__ += ["env_state", "restore_env_state", "supports_state"]
+
+# pglab's own envs register themselves with gymnasium on import (pglab/ContinuousBandit-v0).
+from pglab.envs import bandit  # noqa: E402,F401

@@ -208,6 +208,13 @@ class ContinuousBanditEnv(gym.Env):
         """r(a) on actions of any shape, numpy or jax (see `bump_reward`); no clipping."""
         return bump_reward(a, self.bumps)
 
+    def get_state(self) -> dict:
+        """Nothing to save: every episode is one step (the `pglab.envs.state` convention)."""
+        return {}
+
+    def set_state(self, state: dict) -> None:
+        del state
+
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         if seed is not None:

@@ -8,11 +8,12 @@ the deep agents in float32.
 
 from __future__ import annotations
 
-from typing import Callable, Sequence
+from typing import Any, Callable, NamedTuple, Sequence
 
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+from jax.flatten_util import ravel_pytree
 
 ACTIVATIONS: dict[str, Callable[[jax.Array], jax.Array]] = {
     "relu": nn.relu, "tanh": jnp.tanh, "elu": nn.elu, "gelu": nn.gelu, "silu": nn.silu,
@@ -121,3 +122,37 @@ class EnsembleCritic(nn.Module):
                            in_axes=None, out_axes=0, axis_size=self.n)
         x = jnp.concatenate([obs.astype(_F32), action.astype(_F32)], axis=-1)
         return ensemble(self.hidden, 1, self.activation)(x)[..., 0]
+
+
+class FlatModule(NamedTuple):
+    """A flax module whose parameters live in one flat float32 vector.
+
+    ``init``/``apply`` have the module's signatures but take and return the vector. Agents
+    keep their networks, optimiser moments and targets flat so that the optimiser step,
+    `optax.apply_updates` and the Polyak update are one fused kernel each instead of several
+    per layer: for the small networks of continuous control on a CPU, kernel count, not
+    arithmetic, sets the cost of an update. ``tree``/``ravel`` convert to and from the usual
+    nested dict (for layer-aware code such as parameter noise, and for inspection).
+    """
+
+    module: nn.Module
+    tree: Callable[[jax.Array], Any]
+    size: int
+
+    def init(self, key: jax.Array, *args: Any) -> jax.Array:
+        return self.ravel(self.module.init(key, *args))
+
+    def apply(self, flat: jax.Array, *args: Any) -> Any:
+        return self.module.apply(self.tree(flat), *args)
+
+    @staticmethod
+    def ravel(tree: Any) -> jax.Array:
+        return ravel_pytree(tree)[0]
+
+
+def flat_module(module: nn.Module, *example_args: Any) -> FlatModule:
+    """Wrap ``module``; ``example_args`` fix the input shapes (only shapes are used)."""
+    shapes = jax.eval_shape(module.init, jax.random.key(0), *example_args)
+    template = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
+    flat, unravel = ravel_pytree(template)
+    return FlatModule(module, unravel, int(flat.size))
