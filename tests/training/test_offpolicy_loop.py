@@ -40,7 +40,8 @@ def read_csv(path):
 
 def final_params(run_dir, s):
     progs = programs(s.algo, s.agent, 3, 1)
-    template = jax.tree_util.tree_map(lambda x: x[0], progs.init(np.zeros(1, np.uint32)))
+    template = progs.typed(jax.tree_util.tree_map(lambda x: x[0],
+                                                  progs.init(np.zeros(1, np.uint32))))
     step, ckpt = latest_checkpoint(Path(run_dir) / "checkpoints")
     state, _ = load_pytree(template, ckpt / "agent.npz")
     return step, state
@@ -160,7 +161,8 @@ def test_foreign_or_damaged_checkpoint_is_a_clear_error(capsys, tmp_path):
     from pglab.training.checkpoint import save_pytree
     other = spec(tmp_path / "unused", [0], actor_hidden=(8,))
     progs = programs(other.algo, other.agent, 3, 1)
-    save_pytree(jax.tree_util.tree_map(lambda x: x[0], progs.init(np.zeros(1, np.uint32))),
+    save_pytree(progs.typed(jax.tree_util.tree_map(lambda x: x[0],
+                                                   progs.init(np.zeros(1, np.uint32)))),
                 ckpt / "agent.npz")
     code, err = _cli(capsys, *args, "--out", str(tmp_path / "a"))
     assert code == 2 and "different state structure" in " ".join(err.split())

@@ -136,6 +136,32 @@ class ReplayBuffer:
         idx = self.rng.integers(0, self.size, size=int(batch_size))
         return {field: getattr(self, field)[idx] for field in _FIELDS}
 
+    def packed_width(self) -> int:
+        """Columns of `sample_packed`: obs, action, reward, next_obs, terminated."""
+        return 2 * self.obs_dim + self.act_dim + 2
+
+    def sample_packed(self, batch_size: int, out: np.ndarray | None = None) -> np.ndarray:
+        """The same draw as :meth:`sample`, as one float array [batch_size, packed_width()].
+
+        Columns: obs | action | reward | next_obs | terminated (0/1). One array means one
+        host-to-device copy per update instead of five, which is a visible share of a
+        small network's update on a CPU. ``out`` may be a preallocated array to fill.
+        """
+        if isinstance(batch_size, bool) or int(batch_size) != batch_size or batch_size < 1:
+            raise ValueError(f"batch_size must be a positive integer, got {batch_size!r}")
+        if self.size == 0:
+            raise ValueError("cannot sample from an empty replay buffer")
+        idx = self.rng.integers(0, self.size, size=int(batch_size))
+        o, a = self.obs_dim, self.act_dim
+        if out is None:
+            out = np.empty((int(batch_size), self.packed_width()), self.dtype)
+        np.take(self.obs, idx, axis=0, out=out[:, :o])
+        np.take(self.action, idx, axis=0, out=out[:, o:o + a])
+        out[:, o + a] = self.reward[idx]
+        np.take(self.next_obs, idx, axis=0, out=out[:, o + a + 1:2 * o + a + 1])
+        out[:, -1] = self.terminated[idx]
+        return out
+
     def save(self, path: str | os.PathLike) -> Path:
         """Write the buffer atomically to exactly ``path`` as ``.npz`` (no pickled objects).
 

@@ -228,8 +228,9 @@ def evaluate_run(cfg: Eval) -> int:
     progs = programs(spec.algo, spec.agent, env_spec.obs_dim, env_spec.act_dim)
     template = progs.init(jnp.asarray([0], jnp.uint32))
     import jax
-    state, _ = load_pytree(jax.tree_util.tree_map(lambda x: x[0], template), ckpt / "agent.npz")
-    states = jax.tree_util.tree_map(lambda x: x[None], state)
+    state, _ = load_pytree(progs.typed(jax.tree_util.tree_map(lambda x: x[0], template)),
+                           ckpt / "agent.npz")
+    states = jax.tree_util.tree_map(lambda x: x[None], progs.raw(state))
     host = read_json(ckpt / "loop.json")
     if host.get("obs_normalization"):
         from pglab.training.offpolicy import _norm_from_json

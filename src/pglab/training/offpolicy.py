@@ -152,17 +152,52 @@ def run_dirs(spec: RunSpec) -> list[Path]:
 
 
 class Programs:
-    """The jitted, seed-vmapped functions of one agent."""
+    """The jitted, seed-vmapped functions of one agent.
+
+    Between calls the loop holds the *raw* state: every typed PRNG key replaced by its key
+    data (uint32). Typed keys are Python-level array wrappers that send each call through
+    jit's slow Python path; raw leaves keep the C++ fast path, which is measurable at one
+    call per env step. `typed`/`raw` convert for checkpoints and inspection.
+    """
 
     def __init__(self, algo: str, cfg: Any, obs_dim: int, act_dim: int):
         agent = ALGORITHMS[algo].make(cfg, obs_dim, act_dim)
         self.agent = agent
-        self.init = jax.jit(jax.vmap(lambda seed: agent.init(jax.random.key(seed))))
-        self.act = jax.jit(jax.vmap(agent.act))
+        shapes = jax.eval_shape(agent.init, jax.random.key(0))
+        leaves, treedef = jax.tree_util.tree_flatten(shapes)
+        is_key = [jnp.issubdtype(x.dtype, jax.dtypes.prng_key) for x in leaves]
+        impls = [jax.random.key_impl(jax.random.key(0)) if k else None for k in is_key]
 
-        @functools.partial(jax.jit, static_argnames=("actor_flags", "adapt"))
-        def step(states, batch, next_obs, done, actor_flags: tuple[bool, ...], adapt: bool):
+        def raw(tree):
+            return jax.tree_util.tree_unflatten(treedef, [
+                jax.random.key_data(x) if k else x
+                for x, k in zip(treedef.flatten_up_to(tree), is_key)])
+
+        def typed(tree):
+            return jax.tree_util.tree_unflatten(treedef, [
+                jax.random.wrap_key_data(x, impl=impl) if k else x
+                for x, k, impl in zip(treedef.flatten_up_to(tree), is_key, impls)])
+
+        self.raw, self.typed = raw, typed
+        self.init = jax.jit(jax.vmap(lambda seed: raw(agent.init(jax.random.key(seed)))))
+        self.act = jax.jit(jax.vmap(lambda state, obs: agent.act(typed(state), obs)))
+
+        o, a = obs_dim, act_dim
+
+        def unpack(packed):
+            # Columns of ReplayBuffer.sample_packed: obs | action | reward | next_obs | term.
+            return {"obs": packed[..., :o], "action": packed[..., o:o + a],
+                    "reward": packed[..., o + a], "next_obs": packed[..., o + a + 1:2 * o + a + 1],
+                    "terminated": packed[..., -1] > 0.5}
+
+        # States are donated: the loop always replaces them, and reusing their buffers
+        # saves an allocation of every parameter and moment per step.
+        @functools.partial(jax.jit, static_argnames=("actor_flags", "adapt"), donate_argnums=0)
+        def step(states, packed, next_obs, done, actor_flags: tuple[bool, ...], adapt: bool):
+            batch = None if packed is None else unpack(packed)
+
             def one(state, batch, obs, done):
+                state = typed(state)
                 metrics: dict = {}
                 for i, flag in enumerate(actor_flags):
                     state, m = agent.update(state, jax.tree_util.tree_map(
@@ -173,7 +208,7 @@ class Programs:
                     metrics.update(m)
                 state = agent.on_episode_start(state, done)
                 state, action = agent.explore(state, obs)
-                return state, action, metrics
+                return raw(state), action, metrics
             return jax.vmap(one)(states, batch, next_obs, done)
 
         self.step = step
@@ -406,7 +441,7 @@ def _train_group(spec: RunSpec, members: list[tuple[int, Path]], start: int, env
     update_count, elapsed0 = 0, 0.0
     pending_action = None
     if start > 0:
-        template = _index(states, 0)
+        template = progs.typed(_index(states, 0))
         loaded, metas = [], []
         for lane in lanes:
             ckpt = lane.run_dir / "checkpoints" / f"step_{start:09d}"
@@ -419,7 +454,7 @@ def _train_group(spec: RunSpec, members: list[tuple[int, Path]], start: int, env
             lane.load_host_state(host, start)
             lane.eval_log.truncate_after(start)
             lane.train_log.truncate_after(start)
-            loaded.append(state)
+            loaded.append(progs.raw(state))
             metas.append(host)
         states = _stack(loaded)
         update_count = int(metas[0]["update_count"])
@@ -487,7 +522,7 @@ def _train_group(spec: RunSpec, members: list[tuple[int, Path]], start: int, env
             host = {**lane.host_state(), "step": step, "update_count": update_count,
                     "wall_time": wall(),
                     "pending_action": None if pend is None else pend[i].tolist()}
-            state_i = _index(states, i)
+            state_i = progs.typed(_index(states, i))
             write_checkpoint(lane.run_dir / "checkpoints", step, {
                 "agent.npz": lambda p, s=state_i: save_pytree(s, p, {"step": step}),
                 "replay.npz": lane.buffer.save,
@@ -500,6 +535,7 @@ def _train_group(spec: RunSpec, members: list[tuple[int, Path]], start: int, env
     n_lanes, act_dim = len(lanes), env_spec.act_dim
     done_mask = np.zeros(n_lanes, bool)
     g, batch_size = loop.gradient_steps, spec.agent.batch_size
+    packed = np.empty((n_lanes, g * batch_size, lanes[0].buffer.packed_width()), np.float32)
     desc = f"{spec.algo} {spec.env_id} seeds {','.join(str(lane.seed) for lane in lanes)}"
     with training_progress(desc, loop.steps, start, quiet) as progress:
         for t in range(start, loop.steps):
@@ -523,10 +559,9 @@ def _train_group(spec: RunSpec, members: list[tuple[int, Path]], start: int, env
                 if train_now:
                     flags = tuple((update_count + k + 1) % agent.policy_delay == 0
                                   for k in range(g))
-                    samples = [lane.buffer.sample(g * batch_size) for lane in lanes]
-                    batch = {f: jnp.asarray(np.stack([s[f] for s in samples]).reshape(
-                        n_lanes, g, batch_size, *samples[0][f].shape[1:]))
-                        for f in ("obs", "action", "reward", "next_obs", "terminated")}
+                    for i, lane in enumerate(lanes):
+                        lane.buffer.sample_packed(g * batch_size, out=packed[i])
+                    batch = jnp.asarray(packed.reshape(n_lanes, g, batch_size, -1))
                     adapt = agent.uses_param_noise and n % agent.adapt_every == 0
                     update_count += g
                 next_obs = jnp.asarray(np.stack([lane.obs for lane in lanes]), jnp.float32)
