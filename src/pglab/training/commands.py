@@ -13,6 +13,7 @@ import tyro
 import yaml
 
 from pglab.config import apply_overrides, parse_assignments
+from pglab.runtime import parse_cpu
 
 OffPolicyAlgo = Literal["ddpg", "td3", "sac", "td3-ald"]
 PresetName = Literal["a", "b", "c", "d", "e"]
@@ -50,6 +51,8 @@ class Train:
     """No progress bar."""
     tensorboard: bool = False
     """Also write TensorBoard scalars to RUN/tensorboard/ (pip install 'pglab[tensorboard]')."""
+    cpu: str = "auto"
+    """Pin training to one CPU: auto (default; about 1.7x faster here than unpinned), none, or a CPU index."""
 
 
 def _load_yaml(path: Path) -> dict:
@@ -135,7 +138,7 @@ def build_spec(cfg: Train):
                                       ("eval_episodes", cfg.eval_episodes)) if v is not None}
     loop = apply_overrides(loop, loop_changes, source="option")
     return RunSpec(algo=algo, env_id=env, seeds=seeds, out=cfg.out, agent=agent, loop=loop,
-                   preset=preset, tensorboard=cfg.tensorboard)
+                   preset=preset, tensorboard=cfg.tensorboard, cpu=parse_cpu(cfg.cpu))
 
 
 def _resume_spec(cfg: Train):
@@ -161,7 +164,7 @@ def _resume_spec(cfg: Train):
     seeds = tuple(sorted(int(c["seed"]) for c in configs))
     return RunSpec(algo=first["algo"], env_id=first["env_id"], seeds=seeds, out=out,
                    agent=agent, loop=loop, preset=first.get("preset"), seed_dirs=seed_dirs,
-                   tensorboard=cfg.tensorboard)
+                   tensorboard=cfg.tensorboard, cpu=parse_cpu(cfg.cpu))
 
 
 def train(cfg: Train) -> int:

@@ -38,6 +38,7 @@ from pglab.envs import (continuous_spec, freeze_obs_normalization, make_env,
 from pglab.exploration import rng_from_json, rng_state_to_json
 from pglab.io import atomic_write
 from pglab.progress import training_progress
+from pglab.runtime import pinned
 from pglab.training.checkpoint import (CheckpointError, latest_checkpoint, load_pytree,
                                        prune_checkpoints, save_pytree, write_checkpoint)
 from pglab.training.rundir import (EVAL_COLUMNS, TRAIN_COLUMNS, CSVLog, prepare_run_dir,
@@ -114,6 +115,9 @@ class RunSpec:
     """Put each seed in out/seed=S/; None means exactly when there are several seeds."""
     tensorboard: bool = False
     """Also write TensorBoard scalars to RUN/tensorboard/ (needs pip install 'pglab[tensorboard]')."""
+    cpu: int | str | None = "auto"
+    """Pin the process to one CPU while training: "auto", "none"/None, or a CPU index
+    (see `pglab.runtime`)."""
 
     def __post_init__(self):
         if self.algo not in ALGORITHMS:
@@ -410,6 +414,11 @@ def train(spec: RunSpec, quiet: bool = False) -> list[dict]:
 
     Returns one summary per seed (the contents of its done.json).
     """
+    with pinned(spec.cpu):
+        return _train(spec, quiet)
+
+
+def _train(spec: RunSpec, quiet: bool) -> list[dict]:
     dirs = run_dirs(spec)
     if spec.tensorboard:
         _tensorboard_writers([])  # a missing extra fails before anything is written
