@@ -116,7 +116,7 @@ def _hard(out, quiet):
             "regime and at |S| ≈ 50(1−γ)⁻⁶.", hard.table_rows(rows))
 
 
-DEEP_STEPS, DEEP_SEEDS = 6_000, (0, 1)
+DEEP_STEPS, DEEP_SEEDS = 5_000, (0, 1)
 
 
 def _td3_vs_td3_ald(out, quiet):

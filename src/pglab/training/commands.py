@@ -52,7 +52,7 @@ class Train:
     tensorboard: bool = False
     """Also write TensorBoard scalars to RUN/tensorboard/ (pip install 'pglab[tensorboard]')."""
     cpu: str = "auto"
-    """Pin training to one CPU: auto (default; about 1.7x faster here than unpinned), none, or a CPU index."""
+    """Pin training to one CPU: auto (the least busy CPU; unpinned runs were ~40% slower here), none, or a CPU index."""
 
 
 def _load_yaml(path: Path) -> dict:
