@@ -36,6 +36,7 @@ class Agent(NamedTuple):
         uses_param_noise: whether `on_episode_start` / `adapt_exploration` do anything.
         adapt_every: env steps between parameter-noise adaptations.
         networks: name -> `FlatModule` (the state holds flat parameter vectors).
+        exploration_metrics: state -> metrics of the exploration state (parameter noise).
     """
 
     config: Any
@@ -50,6 +51,7 @@ class Agent(NamedTuple):
     uses_param_noise: bool = False
     adapt_every: int = 50
     networks: dict = {}
+    exploration_metrics: Callable = lambda state: {}
 
 
 def polyak(target: Any, online: Any, tau: float) -> Any:
@@ -94,6 +96,11 @@ def no_op_episode_start(state: Any, done: jax.Array) -> Any:
 def no_op_adapt(state: Any, obs: jax.Array) -> tuple[Any, Metrics]:
     del obs
     return state, {}
+
+
+def no_metrics(state: Any) -> Metrics:
+    del state
+    return {}
 
 
 def f32(x: Any) -> jax.Array:

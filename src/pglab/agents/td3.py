@@ -22,8 +22,8 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from pglab.agents.base import (Agent, actor_optimizer, f32, no_op_adapt, no_op_episode_start,
-                               polyak, with_key)
+from pglab.agents.base import (Agent, actor_optimizer, f32, no_metrics, no_op_adapt,
+                               no_op_episode_start, polyak, with_key)
 from pglab.config import check_choice, check_int, check_real, check_sizes
 from pglab.exploration import (GaussianActionNoise, OrnsteinUhlenbeckNoise, action_distance,
                                adapted_stddev, perturb_params)
@@ -148,6 +148,7 @@ def td3_ald_config(**overrides: Any) -> TD3Config:
 class ParamNoise(NamedTuple):
     stddev: jax.Array       # current σ of the weight perturbation
     perturbed: Any          # the perturbed actor used while collecting
+    distance: jax.Array     # action distance measured at the last adaptation
 
 
 class TD3State(NamedTuple):
@@ -182,7 +183,7 @@ def make_td3(cfg: TD3Config, obs_dim: int, act_dim: int) -> Agent:
         noise: ParamNoise | tuple = ()
         if uses_param_noise:
             noise = ParamNoise(f32(cfg.exploration_sigma),
-                               perturb(actor, k_noise, f32(cfg.exploration_sigma)))
+                               perturb(actor, k_noise, f32(cfg.exploration_sigma)), f32(0.0))
         return TD3State(actor, critic, actor, critic, with_key(actor_tx.init(actor), k_opt),
                         critic_tx.init(critic), key, noise)
 
@@ -249,8 +250,13 @@ def make_td3(cfg: TD3Config, obs_dim: int, act_dim: int) -> Agent:
                                    actor_net.apply(probe, obs))
         sigma = adapted_stddev(sigma, distance, cfg.param_noise_target,
                                cfg.param_noise_coefficient).astype(jnp.float32)
-        return state._replace(key=key, param_noise=state.param_noise._replace(stddev=sigma)), \
-            {"param_noise_stddev": sigma, "param_noise_distance": distance}
+        state = state._replace(key=key, param_noise=state.param_noise._replace(
+            stddev=sigma, distance=distance.astype(jnp.float32)))
+        return state, exploration_metrics(state)
+
+    def exploration_metrics(state: TD3State):
+        return {"param_noise_stddev": state.param_noise.stddev,
+                "param_noise_distance": state.param_noise.distance}
 
     def action_noise(seed: int):
         if cfg.exploration == "gaussian":
@@ -266,4 +272,5 @@ def make_td3(cfg: TD3Config, obs_dim: int, act_dim: int) -> Agent:
                  action_noise, policy_delay=cfg.policy_delay,
                  uses_param_noise=uses_param_noise,
                  adapt_every=cfg.param_noise_adapt_every,
-                 networks={"actor": actor_net, "critic": critic_net})
+                 networks={"actor": actor_net, "critic": critic_net},
+                 exploration_metrics=exploration_metrics if uses_param_noise else no_metrics)

@@ -196,24 +196,33 @@ class Programs:
 
         # States are donated: the loop always replaces them, and reusing their buffers
         # saves an allocation of every parameter and moment per step.
-        @functools.partial(jax.jit, static_argnames=("actor_flags", "adapt"), donate_argnums=0)
-        def step(states, packed, next_obs, done, actor_flags: tuple[bool, ...], adapt: bool):
+        # `adapt` is traced (a lax.cond outside the seed batch stays a cond), so parameter
+        # noise adds no compiled variants; `actor_flags` is static: it changes the work.
+        @functools.partial(jax.jit, static_argnames=("actor_flags",), donate_argnums=0)
+        def step(states, packed, next_obs, done, actor_flags: tuple[bool, ...], adapt):
             batch = None if packed is None else unpack(packed)
 
-            def one(state, batch, obs, done):
+            def one(state, batch, obs, done, adapt, any_done):
                 state = typed(state)
                 metrics: dict = {}
                 for i, flag in enumerate(actor_flags):
                     state, m = agent.update(state, jax.tree_util.tree_map(
                         lambda x: x[i], batch), flag)
                     metrics.update(m)
-                if adapt:
-                    state, m = agent.adapt_exploration(state, batch["obs"][0])
-                    metrics.update(m)
-                state = agent.on_episode_start(state, done)
+                if agent.uses_param_noise and batch is not None:
+                    state = jax.lax.cond(
+                        adapt, lambda s: agent.adapt_exploration(s, batch["obs"][0])[0],
+                        lambda s: s, state)
+                    metrics.update(agent.exploration_metrics(state))
+                if agent.uses_param_noise:
+                    # Drawing a perturbation costs a full actor's worth of normals: only on
+                    # steps where some seed's episode ended (an unbatched predicate).
+                    state = jax.lax.cond(any_done, lambda s: agent.on_episode_start(s, done),
+                                         lambda s: s, state)
                 state, action = agent.explore(state, obs)
                 return raw(state), action, metrics
-            return jax.vmap(one)(states, batch, next_obs, done)
+            return jax.vmap(one, in_axes=(0, 0, 0, 0, None, None))(
+                states, batch, next_obs, done, adapt, jnp.any(done))
 
         self.step = step
 
@@ -474,7 +483,7 @@ def _train_group(spec: RunSpec, members: list[tuple[int, Path]], start: int, env
             # The stored actions were for observations of the lost episodes.
             fresh = jnp.asarray(np.stack([lane.obs for lane in lanes]), jnp.float32)
             states, action, _ = progs.step(states, None, fresh,
-                                           jnp.ones(len(lanes), bool), (), False)
+                                           jnp.ones(len(lanes), bool), (), np.bool_(False))
             pending_action = np.asarray(action)
     t_start = time.perf_counter()
 
@@ -575,7 +584,8 @@ def _train_group(spec: RunSpec, members: list[tuple[int, Path]], start: int, env
                     update_count += g
                 next_obs = jnp.asarray(np.stack([lane.obs for lane in lanes]), jnp.float32)
                 states, action, metrics = progs.step(states, batch, next_obs,
-                                                     jnp.asarray(done_mask), flags, adapt)
+                                                     jnp.asarray(done_mask), flags,
+                                                     np.bool_(adapt))
                 pending_action = np.asarray(action)
                 if metrics:
                     last_metrics.update(metrics)
