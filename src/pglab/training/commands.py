@@ -76,8 +76,7 @@ def _load_yaml(path: Path) -> dict:
 _TOP = ("algo", "env", "preset", "steps", "seed", "seeds")
 
 
-def _split_settings(settings: dict, agent_cfg: Any, loop_cfg: Any, source: str
-                    ) -> tuple[dict, dict]:
+def _split_settings(settings: dict, agent_cfg: Any, loop_cfg: Any) -> tuple[dict, dict]:
     agent_fields = {f.name for f in dataclasses.fields(agent_cfg)}
     loop_fields = {f.name for f in dataclasses.fields(loop_cfg)}
     agent, loop = {}, {}
@@ -123,7 +122,7 @@ def build_spec(cfg: Train):
     loop = LoopConfig()
     sets = parse_assignments(cfg.set)
     for source, settings in (("--config", file_settings), ("--set", sets)):
-        a, l = _split_settings(settings, agent, loop, source)
+        a, l = _split_settings(settings, agent, loop)
         try:
             agent = apply_overrides(agent, a, source=source)
         except ValueError as e:

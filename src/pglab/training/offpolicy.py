@@ -16,7 +16,6 @@ are seeded with ``seed + eval_seed_offset`` at each evaluation, with the noisele
 from __future__ import annotations
 
 import collections
-import dataclasses
 import functools
 import json
 import math
@@ -247,7 +246,7 @@ def _stack(trees: Sequence[Any]) -> Any:
 class Lane:
     """What the host keeps for one seed: envs, buffer, noise, counters, logs."""
 
-    def __init__(self, spec: RunSpec, seed: int, run_dir: Path, agent, env_spec_ref=None):
+    def __init__(self, spec: RunSpec, seed: int, run_dir: Path, agent):
         loop = spec.loop
         self.seed, self.run_dir = seed, run_dir
         self.env = make_env(spec.env_id, seed, normalize_obs=loop.normalize_obs,
@@ -612,6 +611,3 @@ def _train_group(spec: RunSpec, members: list[tuple[int, Path]], start: int, env
         summaries.append(summary)
     return summaries
 
-
-def replace_loop(loop: LoopConfig, **changes: Any) -> LoopConfig:
-    return dataclasses.replace(loop, **changes)
