@@ -11,13 +11,22 @@ from typing import Any, Callable, NamedTuple
 
 from pglab.agents.base import Agent
 from pglab.agents.sac import SACConfig, make_sac
+from pglab.agents.a2c import A2CConfig, make_a2c
+from pglab.agents.ppo import PPOConfig, make_ppo, ppo_kl_config
+from pglab.agents.reinforce import ReinforceConfig, make_reinforce
+from pglab.agents.trpo import TRPOConfig, make_trpo, npg_config
 from pglab.agents.td3 import TD3Config, ddpg_config, make_td3, td3_ald_config
 
 
 class Algorithm(NamedTuple):
     default_config: Callable[[], Any]
-    make: Callable[[Any, int, int], Agent]
+    make: Callable[..., Any]
+    """(config, obs_dim, act_dim) -> Agent off-policy; (config, obs_dim, ActionSpec) ->
+    OnPolicyAgent on-policy."""
     summary: str
+    family: str = "off-policy"
+    """off-policy (replay, `pglab.training.offpolicy`) or on-policy (rollouts,
+    `pglab.training.onpolicy`)."""
 
 
 ALGORITHMS: dict[str, Algorithm] = {
@@ -26,6 +35,20 @@ ALGORITHMS: dict[str, Algorithm] = {
     "td3-ald": Algorithm(td3_ald_config, make_td3,
                          "TD3 with the annealed preconditioned Langevin actor"),
     "sac": Algorithm(SACConfig, make_sac, "SAC with learned temperature (Haarnoja et al. 2018b)"),
+    "reinforce": Algorithm(ReinforceConfig, make_reinforce,
+                           "REINFORCE with reward-to-go and a learned baseline (Williams 1992)",
+                           "on-policy"),
+    "a2c": Algorithm(A2CConfig, make_a2c, "Synchronous advantage actor-critic (Mnih et al. 2016)",
+                     "on-policy"),
+    "npg": Algorithm(npg_config, make_trpo,
+                     "(Truncated) natural policy gradient by conjugate gradient (Kakade 2001)",
+                     "on-policy"),
+    "trpo": Algorithm(TRPOConfig, make_trpo, "TRPO (Schulman et al. 2015)", "on-policy"),
+    "ppo": Algorithm(PPOConfig, make_ppo, "PPO with the clipped surrogate (Schulman et al. 2017)",
+                     "on-policy"),
+    "ppo-kl": Algorithm(ppo_kl_config, make_ppo,
+                        "PPO with the adaptive KL penalty (Schulman et al. 2017, §4)",
+                        "on-policy"),
 }
 
 # Shared settings of the TD3-ALD paper's experiments (theory.md §10): (64, 64) tanh actor
@@ -75,5 +98,7 @@ def agent_config(algo: str, preset: str | None = None) -> Any:
     return dataclasses.replace(cfg, **p.overrides)
 
 
-__all__ = ["Agent", "ALGORITHMS", "PRESETS", "agent_config", "TD3Config", "SACConfig",
+__all__ = ["Agent", "ALGORITHMS", "PPOConfig", "make_ppo", "ppo_kl_config",
+           "A2CConfig", "make_a2c", "ReinforceConfig", "make_reinforce", "TRPOConfig",
+           "make_trpo", "npg_config", "PRESETS", "agent_config", "TD3Config", "SACConfig",
            "make_td3", "make_sac", "ddpg_config", "td3_ald_config"]

@@ -3,3 +3,7 @@
 from pglab.data.replay import ReplayBuffer
 
 __all__ = ["ReplayBuffer"]
+
+from pglab.data.normalize import ObsNormalizer, RewardScaler
+
+__all__ += ["ObsNormalizer", "RewardScaler"]

@@ -31,23 +31,39 @@ class MLP(nn.Module):
         activation: a key of `ACTIVATIONS`.
         layer_norm: put a LayerNorm after each hidden Dense (before the activation), as
             Plappert et al. (2017) do in actors that receive parameter noise.
+        orthogonal_init: orthogonal weights with gain √2 in the hidden layers and
+            ``output_gain`` in the last, zero biases (the "orthogonal initialisation and
+            layer scaling" of Engstrom et al. 2020, as in OpenAI baselines' PPO); otherwise
+            flax's default (LeCun normal weights, zero biases).
+        output_gain: gain of the last layer's orthogonal init (0.01 for a policy mean, 1 for
+            a value head in baselines).
     """
 
     hidden: Sequence[int]
     out_dim: int
     activation: str = "relu"
     layer_norm: bool = False
+    orthogonal_init: bool = False
+    output_gain: float = 1.0
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         act = ACTIVATIONS[self.activation]
         x = x.astype(_F32)
+
+        def dense(size: int, gain: float) -> nn.Dense:
+            if not self.orthogonal_init:
+                return nn.Dense(size, param_dtype=_F32, dtype=_F32)
+            return nn.Dense(size, param_dtype=_F32, dtype=_F32,
+                            kernel_init=nn.initializers.orthogonal(gain),
+                            bias_init=nn.initializers.zeros)
+
         for size in self.hidden:
-            x = nn.Dense(size, param_dtype=_F32, dtype=_F32)(x)
+            x = dense(size, 2.0 ** 0.5)(x)
             if self.layer_norm:
                 x = nn.LayerNorm(param_dtype=_F32, dtype=_F32)(x)
             x = act(x)
-        return nn.Dense(self.out_dim, param_dtype=_F32, dtype=_F32)(x)
+        return dense(self.out_dim, self.output_gain)(x)
 
 
 class DeterministicActor(nn.Module):

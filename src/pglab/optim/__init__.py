@@ -1,11 +1,19 @@
-"""Optimisers as optax transformations: SGLD and RMSProp-preconditioned SGLD (theory.md §10)."""
+"""Optimisers: SGLD and RMSProp-preconditioned SGLD as optax transformations (theory.md §10);
+Fisher-vector products, conjugate gradient and the trust-region step and line search of
+NPG/TRPO (theory.md §8)."""
 
 from pglab.optim.sgld import (
     PreconditionedSGLDState, SGLDState, annealed_inverse_temperature, langevin_noise,
     preconditioned_sgld, sgld,
 )
+from pglab.optim.trust_region import (
+    LineSearchResult, backtracking_line_search, conjugate_gradient, fisher_vector_product,
+    natural_step, tree_vdot,
+)
 
 __all__ = [
     "PreconditionedSGLDState", "SGLDState", "annealed_inverse_temperature", "langevin_noise",
     "preconditioned_sgld", "sgld",
+    "LineSearchResult", "backtracking_line_search", "conjugate_gradient",
+    "fisher_vector_product", "natural_step", "tree_vdot",
 ]

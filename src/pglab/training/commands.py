@@ -15,7 +15,8 @@ import yaml
 from pglab.config import apply_overrides, parse_assignments
 from pglab.runtime import parse_cpu
 
-OffPolicyAlgo = Literal["ddpg", "td3", "sac", "td3-ald"]
+AlgoName = Literal["ddpg", "td3", "sac", "td3-ald", "reinforce", "a2c", "npg", "trpo", "ppo",
+                   "ppo-kl"]
 PresetName = Literal["a", "b", "c", "d", "e"]
 
 
@@ -23,7 +24,7 @@ PresetName = Literal["a", "b", "c", "d", "e"]
 class Train:
     """Train a deep agent; writes one run directory per seed (see README, "Run directories")."""
 
-    algo: OffPolicyAlgo | None = None
+    algo: AlgoName | None = None
     """Algorithm (required unless --resume)."""
     env: str | None = None
     """Gymnasium env id, e.g. HalfCheetah-v5 (required unless --resume)."""
@@ -98,7 +99,7 @@ def _split_settings(settings: dict, agent_cfg: Any, loop_cfg: Any) -> tuple[dict
 def build_spec(cfg: Train):
     """Resolve CLI options, YAML and --set into a validated `RunSpec`."""
     from pglab.agents import agent_config
-    from pglab.training.offpolicy import LoopConfig, RunSpec
+    from pglab.training.offpolicy import RunSpec, default_loop_config
 
     if cfg.resume:
         return _resume_spec(cfg)
@@ -108,7 +109,8 @@ def build_spec(cfg: Train):
     env = cfg.env or top.get("env")
     preset = cfg.preset or top.get("preset")
     if algo is None:
-        raise ValueError("--algo is required (ddpg, td3, sac or td3-ald)")
+        raise ValueError("--algo is required (ddpg, td3, sac, td3-ald, reinforce, a2c, npg, "
+                         "trpo, ppo or ppo-kl)")
     if env is None:
         raise ValueError("--env is required, e.g. --env HalfCheetah-v5")
     if cfg.out is None:
@@ -119,7 +121,7 @@ def build_spec(cfg: Train):
         (cfg.seed,) if cfg.seed is not None else tuple(np.atleast_1d(top.get("seeds", top.get(
             "seed", 0))).tolist()))
     agent = agent_config(algo, preset)
-    loop = LoopConfig()
+    loop = default_loop_config(algo)
     sets = parse_assignments(cfg.set)
     for source, settings in (("--config", file_settings), ("--set", sets)):
         a, l = _split_settings(settings, agent, loop)
@@ -142,7 +144,7 @@ def build_spec(cfg: Train):
 
 def _resume_spec(cfg: Train):
     from pglab.agents import agent_config
-    from pglab.training.offpolicy import LoopConfig, RunSpec
+    from pglab.training.offpolicy import RunSpec, default_loop_config
     from pglab.training.rundir import read_json
 
     if cfg.out is None:
@@ -158,7 +160,7 @@ def _resume_spec(cfg: Train):
     first = configs[0]
     base = agent_config(first["algo"], first.get("preset"))
     agent = apply_overrides(base, first["agent"], source=f"{out}/config.json")
-    loop = apply_overrides(LoopConfig(), {**first["loop"], "steps": cfg.steps or first["steps"]},
+    loop = apply_overrides(default_loop_config(first["algo"]), {**first["loop"], "steps": cfg.steps or first["steps"]},
                            source=f"{out}/config.json")
     seeds = tuple(sorted(int(c["seed"]) for c in configs))
     return RunSpec(algo=first["algo"], env_id=first["env_id"], seeds=seeds, out=out,
@@ -169,8 +171,8 @@ def _resume_spec(cfg: Train):
 def train(cfg: Train) -> int:
     from rich.console import Console
 
+    from pglab.training import train as run_training
     from pglab.training.offpolicy import run_dirs
-    from pglab.training.offpolicy import train as run_training
 
     spec = build_spec(cfg)
     console = Console(stderr=True)
@@ -197,13 +199,74 @@ class Eval:
     """Print the result as JSON."""
 
 
-def evaluate_run(cfg: Eval) -> int:
+def _load_agent_state(progs: Any, ckpt: Path) -> Any:
+    """The checkpointed agent state of one seed, as a batch of one raw state."""
+    import jax
     import jax.numpy as jnp
 
-    from pglab.envs import make_env, set_obs_normalization_state, freeze_obs_normalization
-    from pglab.training.checkpoint import latest_checkpoint, load_pytree
-    from pglab.training.offpolicy import programs
+    from pglab.training.checkpoint import load_pytree
+
+    template = progs.init(jnp.asarray([0], jnp.uint32))
+    state, _ = load_pytree(progs.typed(jax.tree_util.tree_map(lambda x: x[0], template)),
+                           ckpt / "agent.npz")
+    return jax.tree_util.tree_map(lambda x: x[None], progs.raw(state))
+
+
+def _offpolicy_policy(spec: Any, ckpt: Path, render_mode: str | None):
+    import jax.numpy as jnp
+
+    from pglab.envs import (continuous_spec, freeze_obs_normalization, make_env,
+                            set_obs_normalization_state)
+    from pglab.training.offpolicy import _norm_from_json, programs
     from pglab.training.rundir import read_json
+
+    env = make_env(spec.env_id, normalize_obs=spec.loop.normalize_obs,
+                   max_episode_steps=spec.loop.max_episode_steps, render_mode=render_mode)
+    env_spec = continuous_spec(env, spec.algo.upper())
+    progs = programs(spec.algo, spec.agent, env_spec.obs_dim, env_spec.act_dim)
+    states = _load_agent_state(progs, ckpt)
+    host = read_json(ckpt / "loop.json")
+    if host.get("obs_normalization"):
+        set_obs_normalization_state(env, _norm_from_json(host["obs_normalization"]))
+        freeze_obs_normalization(env, True)
+    low = env_spec.act_low.astype(np.float64)
+    half = (env_spec.act_high.astype(np.float64) - low) / 2
+
+    def policy(obs):
+        a = np.asarray(progs.act(states, jnp.asarray(obs[None], jnp.float32)))[0]
+        return (low + (a + 1.0) * half).astype(env.action_space.dtype)
+    return env, policy
+
+
+def _onpolicy_policy(spec: Any, ckpt: Path, render_mode: str | None):
+    import jax.numpy as jnp
+
+    from pglab.agents.onpolicy import ActionSpec
+    from pglab.data import ObsNormalizer
+    from pglab.envs import make_env, policy_spec
+    from pglab.training.onpolicy import programs
+    from pglab.training.rundir import read_json
+
+    env = make_env(spec.env_id, max_episode_steps=spec.loop.max_episode_steps,
+                   render_mode=render_mode)
+    pspec = policy_spec(env, spec.algo.upper())
+    progs = programs(spec.algo, spec.agent, pspec.obs_dim,
+                     ActionSpec(pspec.discrete, pspec.act_dim))
+    states = _load_agent_state(progs, ckpt)
+    norm = ObsNormalizer(pspec.obs_dim, spec.agent.obs_clip,
+                         spec.agent.on("obs_normalization"))
+    norm.load_state_dict(read_json(ckpt / "loop.json")["obs_norm"])
+
+    def policy(obs):
+        a = np.asarray(progs.act(states, jnp.asarray(norm(obs[None]))))[0]
+        if pspec.discrete:
+            return int(a)
+        return np.clip(a, pspec.act_low, pspec.act_high).astype(env.action_space.dtype)
+    return env, policy
+
+
+def evaluate_run(cfg: Eval) -> int:
+    from pglab.training.checkpoint import latest_checkpoint
 
     if cfg.episodes < 1:
         raise ValueError(f"--episodes must be >= 1, got {cfg.episodes}")
@@ -222,24 +285,12 @@ def evaluate_run(cfg: Eval) -> int:
         except ImportError:
             raise ValueError("--video needs the rendering extra: pip install 'pglab[video]' "
                              "(imageio with ffmpeg)") from None
-    env = make_env(spec.env_id, normalize_obs=spec.loop.normalize_obs,
-                   max_episode_steps=spec.loop.max_episode_steps,
-                   render_mode="rgb_array" if cfg.video else None)
-    from pglab.envs import continuous_spec
-    env_spec = continuous_spec(env, spec.algo.upper())
-    progs = programs(spec.algo, spec.agent, env_spec.obs_dim, env_spec.act_dim)
-    template = progs.init(jnp.asarray([0], jnp.uint32))
-    import jax
-    state, _ = load_pytree(progs.typed(jax.tree_util.tree_map(lambda x: x[0], template)),
-                           ckpt / "agent.npz")
-    states = jax.tree_util.tree_map(lambda x: x[None], progs.raw(state))
-    host = read_json(ckpt / "loop.json")
-    if host.get("obs_normalization"):
-        from pglab.training.offpolicy import _norm_from_json
-        set_obs_normalization_state(env, _norm_from_json(host["obs_normalization"]))
-        freeze_obs_normalization(env, True)
-    low = env_spec.act_low.astype(np.float64)
-    half = (env_spec.act_high.astype(np.float64) - low) / 2
+    from pglab.agents import ALGORITHMS
+    render_mode = "rgb_array" if cfg.video else None
+    if ALGORITHMS[spec.algo].family == "on-policy":
+        env, policy = _onpolicy_policy(spec, ckpt, render_mode)
+    else:
+        env, policy = _offpolicy_policy(spec, ckpt, render_mode)
     seed = spec.seeds[0] + spec.loop.eval_seed_offset if cfg.seed is None else cfg.seed
     returns, lengths, frames = [], [], []
     obs, _ = env.reset(seed=seed)
@@ -253,9 +304,7 @@ def evaluate_run(cfg: Eval) -> int:
                     raise ValueError(f"rendering {spec.env_id} failed ({e}); MuJoCo needs an "
                                      f"OpenGL backend: set MUJOCO_GL=egl or MUJOCO_GL=osmesa"
                                      ) from None
-            a = np.asarray(progs.act(states, jnp.asarray(obs[None], jnp.float32)))[0]
-            obs, r, term, trunc, _ = env.step((low + (a + 1.0) * half).astype(
-                env.action_space.dtype))
+            obs, r, term, trunc, _ = env.step(policy(obs))
             total += float(r)
             length += 1
             done = term or trunc

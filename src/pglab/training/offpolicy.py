@@ -38,6 +38,7 @@ from pglab.exploration import rng_from_json, rng_state_to_json
 from pglab.io import atomic_write
 from pglab.progress import training_progress
 from pglab.runtime import pinned
+from pglab.training.evaluation import evaluate
 from pglab.training.checkpoint import (CheckpointError, latest_checkpoint, load_pytree,
                                        prune_checkpoints, save_pytree, write_checkpoint)
 from pglab.training.rundir import (EVAL_COLUMNS, TRAIN_COLUMNS, CSVLog, prepare_run_dir,
@@ -108,7 +109,9 @@ class RunSpec:
     seeds: tuple[int, ...]
     out: Path
     agent: Any = None
-    loop: LoopConfig = LoopConfig()
+    loop: Any = None
+    """`LoopConfig` (off-policy) or `pglab.training.onpolicy.OnPolicyLoopConfig`; None: the
+    family's defaults."""
     preset: str | None = None
     seed_dirs: bool | None = None
     """Put each seed in out/seed=S/; None means exactly when there are several seeds."""
@@ -130,6 +133,8 @@ class RunSpec:
             raise ValueError(f"seeds must be distinct, got {list(self.seeds)}")
         if self.agent is None:
             object.__setattr__(self, "agent", agent_config(self.algo, self.preset))
+        if self.loop is None:
+            object.__setattr__(self, "loop", default_loop_config(self.algo))
         object.__setattr__(self, "out", Path(self.out))
 
     def config_json(self, seed: int) -> dict:
@@ -138,6 +143,13 @@ class RunSpec:
                 "loop": {k: v for k, v in config_to_dict(self.loop).items() if k != "steps"},
                 "agent_type": type(self.agent).__name__, "versions": versions(),
                 "created": datetime.now(timezone.utc).isoformat(timespec="seconds")}
+
+
+def default_loop_config(algo: str) -> Any:
+    if ALGORITHMS[algo].family == "on-policy":
+        from pglab.training.onpolicy import OnPolicyLoopConfig
+        return OnPolicyLoopConfig()
+    return LoopConfig()
 
 
 class TrainingDiverged(ValueError):
@@ -154,6 +166,26 @@ def run_dirs(spec: RunSpec) -> list[Path]:
 # compiled programs, shared by every run of the same agent config and dimensions
 
 
+def key_codec(init) -> tuple[Any, Any]:
+    """(raw, typed): swap every typed PRNG key of ``init``'s state for its key data and back."""
+    shapes = jax.eval_shape(init, jax.random.key(0))
+    leaves, treedef = jax.tree_util.tree_flatten(shapes)
+    is_key = [jnp.issubdtype(x.dtype, jax.dtypes.prng_key) for x in leaves]
+    impls = [jax.random.key_impl(jax.random.key(0)) if k else None for k in is_key]
+
+    def raw(tree):
+        return jax.tree_util.tree_unflatten(treedef, [
+            jax.random.key_data(x) if k else x
+            for x, k in zip(treedef.flatten_up_to(tree), is_key)])
+
+    def typed(tree):
+        return jax.tree_util.tree_unflatten(treedef, [
+            jax.random.wrap_key_data(x, impl=impl) if k else x
+            for x, k, impl in zip(treedef.flatten_up_to(tree), is_key, impls)])
+
+    return raw, typed
+
+
 class Programs:
     """The jitted, seed-vmapped functions of one agent.
 
@@ -166,21 +198,7 @@ class Programs:
     def __init__(self, algo: str, cfg: Any, obs_dim: int, act_dim: int):
         agent = ALGORITHMS[algo].make(cfg, obs_dim, act_dim)
         self.agent = agent
-        shapes = jax.eval_shape(agent.init, jax.random.key(0))
-        leaves, treedef = jax.tree_util.tree_flatten(shapes)
-        is_key = [jnp.issubdtype(x.dtype, jax.dtypes.prng_key) for x in leaves]
-        impls = [jax.random.key_impl(jax.random.key(0)) if k else None for k in is_key]
-
-        def raw(tree):
-            return jax.tree_util.tree_unflatten(treedef, [
-                jax.random.key_data(x) if k else x
-                for x, k in zip(treedef.flatten_up_to(tree), is_key)])
-
-        def typed(tree):
-            return jax.tree_util.tree_unflatten(treedef, [
-                jax.random.wrap_key_data(x, impl=impl) if k else x
-                for x, k, impl in zip(treedef.flatten_up_to(tree), is_key, impls)])
-
+        raw, typed = key_codec(agent.init)
         self.raw, self.typed = raw, typed
         self.init = jax.jit(jax.vmap(lambda seed: raw(agent.init(jax.random.key(seed)))))
         self.act = jax.jit(jax.vmap(lambda state, obs: agent.act(typed(state), obs)))
@@ -289,6 +307,17 @@ class Lane:
         self.obs = next_obs
         return False
 
+    def prepare_eval(self) -> None:
+        """Give the evaluation env the training env's normalisation statistics, frozen."""
+        norm = obs_normalization_state(self.env)
+        if norm is not None:
+            set_obs_normalization_state(self.eval_env, norm)
+            freeze_obs_normalization(self.eval_env, True)
+
+    @staticmethod
+    def eval_obs(obs: np.ndarray) -> np.ndarray:
+        return obs  # the eval env's own wrapper normalises
+
     # -- checkpoint state of the host side ------------------------------------------------
 
     def host_state(self) -> dict:
@@ -341,46 +370,6 @@ def _norm_from_json(d: dict) -> dict:
 
 # ---------------------------------------------------------------------------------------
 # evaluation
-
-
-def evaluate(act, states, lanes: Sequence[Lane], episodes: int, seed_offset: int
-             ) -> list[tuple[float, float, float]]:
-    """Run ``episodes`` noiseless episodes per lane, all lanes in lockstep.
-
-    Returns per lane (return mean, return std, episode length mean). Each evaluation
-    reseeds the first episode with ``seed + seed_offset``, so every evaluation of a run
-    starts from the same states and is independent of training.
-    """
-    n = len(lanes)
-    for lane in lanes:
-        norm = obs_normalization_state(lane.env)
-        if norm is not None:
-            set_obs_normalization_state(lane.eval_env, norm)
-            freeze_obs_normalization(lane.eval_env, True)
-    obs = [lane.eval_env.reset(seed=lane.seed + seed_offset)[0] for lane in lanes]
-    returns = [[] for _ in range(n)]
-    lengths = [[] for _ in range(n)]
-    ep_ret, ep_len = [0.0] * n, [0] * n
-    active = [True] * n
-    while any(active):
-        actions = np.asarray(act(states, jnp.asarray(np.stack(obs), jnp.float32)))
-        for i, lane in enumerate(lanes):
-            if not active[i]:
-                continue
-            o, r, term, trunc, _ = lane.eval_env.step(lane.to_env(actions[i]))
-            ep_ret[i] += float(r)
-            ep_len[i] += 1
-            if term or trunc:
-                returns[i].append(ep_ret[i])
-                lengths[i].append(ep_len[i])
-                ep_ret[i], ep_len[i] = 0.0, 0
-                if len(returns[i]) == episodes:
-                    active[i] = False
-                    continue
-                o, _ = lane.eval_env.reset()
-            obs[i] = o
-    return [(float(np.mean(r)), float(np.std(r)), float(np.mean(ln)))
-            for r, ln in zip(returns, lengths)]
 
 
 # ---------------------------------------------------------------------------------------

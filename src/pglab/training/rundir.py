@@ -5,6 +5,7 @@ Layout (a contract read by `pglab report`, sweeps and users' scripts)::
     RUN/config.json        fully resolved config, package versions
     RUN/eval.csv           step,return_mean,return_std,episode_length_mean,wall_time
     RUN/train.csv          step, episodes, losses, temperatures, noise scale, steps/s, …
+                           (on-policy agents: ONPOLICY_TRAIN_COLUMNS, one row per rollout)
     RUN/checkpoints/step_NNNNNNNNN/   the newest complete checkpoints
     RUN/done.json          written last, when the run has finished
 
@@ -26,7 +27,7 @@ from typing import Any, Iterable
 
 from pglab.io import atomic_write
 
-__all__ = ["EVAL_COLUMNS", "TRAIN_COLUMNS", "CSVLog", "versions", "prepare_run_dir",
+__all__ = ["EVAL_COLUMNS", "TRAIN_COLUMNS", "ONPOLICY_TRAIN_COLUMNS", "CSVLog", "versions", "prepare_run_dir",
            "read_json", "write_done", "IDENTITY_EXCLUDED"]
 
 EVAL_COLUMNS = ("step", "return_mean", "return_std", "episode_length_mean", "wall_time")
@@ -34,6 +35,12 @@ TRAIN_COLUMNS = ("step", "episodes", "episode_return_mean", "episode_length_mean
                  "critic_loss", "actor_loss", "q_mean", "alpha", "entropy", "beta_t",
                  "action_noise_sigma", "param_noise_stddev", "param_noise_distance",
                  "steps_per_second", "wall_time")
+# train.csv of the on-policy agents: one row per rollout and update.
+ONPOLICY_TRAIN_COLUMNS = ("step", "iteration", "episodes", "episode_return_mean",
+                          "episode_length_mean", "policy_loss", "value_loss", "entropy", "kl",
+                          "approx_kl", "clip_fraction", "kl_beta", "explained_variance", "lr",
+                          "grad_norm", "surrogate_improvement", "line_search_accepted",
+                          "step_fraction", "steps_per_second", "wall_time")
 # Keys of config.json that may differ between the run on disk and a rerun of it.
 IDENTITY_EXCLUDED = ("versions", "created", "steps")
 

@@ -1,0 +1,83 @@
+"""Running observation normalisation and reward scaling for the on-policy loop.
+
+These are the "observation normalisation" and "reward scaling" of Engstrom et al. (2020),
+with the rules of OpenAI baselines' ``VecNormalize``: observations become
+clip((o − μ)/√(σ² + ε), ±c) with running moments over every observation seen, and rewards
+are divided by the running standard deviation of the discounted return
+R ← γR + r (reset at episode ends), then clipped. The moments are gymnasium's
+``RunningMeanStd``; the classes here exist because the loop needs three things the
+gymnasium wrappers do not give: the *final* observation of an episode normalised with the
+same statistics as the others (GAE bootstraps from it), plain-array state for checkpoints
+(no pickle), and freezing for evaluation.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from gymnasium.wrappers.utils import RunningMeanStd
+
+__all__ = ["ObsNormalizer", "RewardScaler"]
+
+_EPS = 1e-8
+
+
+def _rms_state(rms: RunningMeanStd) -> dict:
+    return {"mean": np.asarray(rms.mean).tolist(), "var": np.asarray(rms.var).tolist(),
+            "count": float(rms.count)}
+
+
+def _load_rms(rms: RunningMeanStd, d: dict) -> None:
+    rms.mean = np.asarray(d["mean"], np.float64)
+    rms.var = np.asarray(d["var"], np.float64)
+    rms.count = float(d["count"])
+
+
+class ObsNormalizer:
+    """clip((o − μ)/√(σ² + 1e-8), ±clip) with running μ, σ² (off: the identity)."""
+
+    def __init__(self, obs_dim: int, clip: float = 10.0, enabled: bool = True):
+        self.enabled, self.clip = enabled, float(clip)
+        self.rms = RunningMeanStd(shape=(obs_dim,), dtype=np.float64)
+
+    def update(self, obs: np.ndarray) -> None:
+        """Add a batch [B, o] of raw observations to the moments."""
+        if self.enabled:
+            self.rms.update(np.asarray(obs, np.float64))
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        if not self.enabled:
+            return np.asarray(obs, np.float32)
+        z = (np.asarray(obs, np.float64) - self.rms.mean) / np.sqrt(self.rms.var + _EPS)
+        return np.clip(z, -self.clip, self.clip).astype(np.float32)
+
+    def state_dict(self) -> dict:
+        return _rms_state(self.rms)
+
+    def load_state_dict(self, d: dict) -> None:
+        _load_rms(self.rms, d)
+
+
+class RewardScaler:
+    """r / √(Var[R] + 1e-8), clipped to ±clip, R the running discounted return per env."""
+
+    def __init__(self, n_envs: int, gamma: float, clip: float = 10.0, enabled: bool = True):
+        self.enabled, self.gamma, self.clip = enabled, float(gamma), float(clip)
+        self.rms = RunningMeanStd(shape=(), dtype=np.float64)
+        self.ret = np.zeros(n_envs, np.float64)
+
+    def __call__(self, reward: np.ndarray, done: np.ndarray) -> np.ndarray:
+        """Scale one step's rewards [E]; ``done`` [E] resets the return accumulators after."""
+        if not self.enabled:
+            return np.asarray(reward, np.float32)
+        self.ret = self.ret * self.gamma + np.asarray(reward, np.float64)
+        self.rms.update(self.ret)
+        scaled = np.clip(reward / np.sqrt(self.rms.var + _EPS), -self.clip, self.clip)
+        self.ret[np.asarray(done, bool)] = 0.0
+        return scaled.astype(np.float32)
+
+    def state_dict(self) -> dict:
+        return {**_rms_state(self.rms), "ret": self.ret.tolist()}
+
+    def load_state_dict(self, d: dict) -> None:
+        _load_rms(self.rms, d)
+        self.ret = np.asarray(d["ret"], np.float64)

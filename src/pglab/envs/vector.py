@@ -1,0 +1,109 @@
+"""Vector envs for the on-policy agents, and what their policies need from the spaces.
+
+:func:`make_vec_env` is ``gymnasium.make_vec`` with the autoreset mode set explicitly to
+``SAME_STEP``: when a sub-env's episode ends, ``step`` resets it at once, returns the first
+observation of the next episode, and puts the true last observation in
+``info["final_obs"]``. :func:`true_next_obs` rebuilds the next observation of every step
+from that, which is what GAE needs to bootstrap a truncated episode from V(s_T) rather
+than from the next episode's first state (and what ``NEXT_STEP`` mode would hide behind an
+extra, action-less step per episode).
+
+References:
+    Gymnasium 1.x vector API, "Autoreset modes" (gymnasium.vector.AutoresetMode).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium
+import numpy as np
+from gymnasium import spaces
+from gymnasium.vector import AutoresetMode
+
+from pglab.envs.make import _env_name, make_env
+
+__all__ = ["PolicySpec", "make_vec_env", "policy_spec", "true_next_obs", "VECTORIZATION"]
+
+VECTORIZATION = ("sync", "async")
+
+
+@dataclass(frozen=True)
+class PolicySpec:
+    """The spaces of an env as an on-policy agent sees them."""
+
+    obs_dim: int
+    discrete: bool
+    act_dim: int
+    """Number of actions (Discrete) or the action vector's length (Box)."""
+    act_low: np.ndarray | None
+    act_high: np.ndarray | None
+
+
+def policy_spec(env: gymnasium.Env, algo: str = "this agent") -> PolicySpec:
+    """Check env suits an on-policy agent (flat Box observations; Discrete or 1-D Box
+    actions) and return its dimensions.
+
+    Raises:
+        ValueError: naming the unsupported space and what to do instead.
+    """
+    name = _env_name(env)
+    obs = env.observation_space
+    if not isinstance(obs, spaces.Box) or len(obs.shape) != 1 or obs.shape[0] < 1:
+        flattenable = isinstance(obs, (spaces.Box, spaces.Dict, spaces.Tuple, spaces.Discrete,
+                                       spaces.MultiDiscrete, spaces.MultiBinary))
+        hint = ("wrap the env in gymnasium.wrappers.FlattenObservation (one-hot for discrete "
+                "parts) to get one" if flattenable else "pglab has no wrapper for this space")
+        raise ValueError(f"{algo} needs a flat vector observation, a 1-D Box; {name} has "
+                         f"{obs}: {hint}.")
+    act = env.action_space
+    if isinstance(act, spaces.Discrete):
+        if act.start != 0:
+            raise ValueError(f"{algo} needs Discrete actions numbered from 0; {name} has {act}.")
+        return PolicySpec(int(obs.shape[0]), True, int(act.n), None, None)
+    if isinstance(act, spaces.Box) and len(act.shape) == 1 and act.shape[0] >= 1 \
+            and np.issubdtype(act.dtype, np.floating):
+        return PolicySpec(int(obs.shape[0]), False, int(act.shape[0]),
+                          act.low.astype(np.float64), act.high.astype(np.float64))
+    raise ValueError(f"{algo} supports Discrete actions (a categorical policy) and 1-D Box "
+                     f"actions (a Gaussian policy); {name} has {act}. MultiDiscrete, Tuple "
+                     f"and Dict action spaces are not supported.")
+
+
+def make_vec_env(env_id: str, n_envs: int, *, vectorization: str = "sync",
+                 max_episode_steps: int | None = None, **kwargs: Any) -> gymnasium.vector.VectorEnv:
+    """``n_envs`` copies of ``env_id`` in a gymnasium vector env with SAME_STEP autoreset.
+
+    Args:
+        env_id: a registered id; an unknown one gets close-match suggestions.
+        n_envs: number of sub-envs, >= 1.
+        vectorization: ``sync`` (one process; its sub-envs can be snapshotted for exact
+            resume) or ``async`` (one subprocess per sub-env).
+        max_episode_steps: overrides the registered time limit.
+        **kwargs: passed to the env's constructor.
+
+    The caller seeds with ``vec.reset(seed=s)``, which seeds sub-env i with s + i.
+    """
+    if isinstance(n_envs, bool) or not isinstance(n_envs, (int, np.integer)) or n_envs < 1:
+        raise ValueError(f"n_envs must be a positive integer, got {n_envs!r}")
+    if vectorization not in VECTORIZATION:
+        raise ValueError(f"vectorization must be 'sync' or 'async', got {vectorization!r}")
+    # make_env gives the friendly errors (unknown id, missing dependency, bad limits).
+    make_env(env_id, max_episode_steps=max_episode_steps, **kwargs).close()
+    extra = {} if max_episode_steps is None else {"max_episode_steps": int(max_episode_steps)}
+    return gymnasium.make_vec(env_id, int(n_envs), vectorization_mode=vectorization,
+                              vector_kwargs={"autoreset_mode": AutoresetMode.SAME_STEP},
+                              **extra, **kwargs)
+
+
+def true_next_obs(obs: np.ndarray, info: dict, done: np.ndarray) -> np.ndarray:
+    """The next observation of each sub-env's last step: ``obs`` where the episode goes on,
+    ``info["final_obs"]`` where it ended (SAME_STEP autoreset)."""
+    if not done.any():
+        return obs
+    out = np.array(obs, copy=True)
+    final = info["final_obs"]
+    for i in np.flatnonzero(done):
+        out[i] = final[i]
+    return out
