@@ -93,7 +93,7 @@ def make_a2c(cfg: A2CConfig, obs_dim: int, action: ActionSpec) -> OnPolicyAgent:
         grads, metrics = jax.grad(loss_fn, has_aux=True)(params)
         direction, opt = tx.update(grads, state["opt"], params)
         params = optax.apply_updates(params, apply_lr(direction, cfg.lr, lr_fraction))
-        metrics = {**metrics, "grad_norm": optax.global_norm(grads),
+        metrics = {**metrics, "grad_norm": optax.tree.norm(grads),
                    "explained_variance": explained_variance(ret, flatten_time(values)),
                    "lr": cfg.lr * lr_fraction}
         return {**params, "opt": opt, "key": state["key"]}, metrics

@@ -71,10 +71,22 @@ from pglab.theory.lqr import (
     riccati,
 )
 
-__all__ = ["EpisodeFeatures", "NACComparison", "NACRun", "Rollouts", "STOP_REASONS",
-           "enac_gradient", "env_rollouts", "episode_features", "nac_vs_reinforce",
-           "plot_nac_vs_reinforce", "reinforce_gradient", "sample_rollouts", "simulate",
-           "start_basis"]
+__all__ = [
+    "STOP_REASONS",
+    "EpisodeFeatures",
+    "NACComparison",
+    "NACRun",
+    "Rollouts",
+    "enac_gradient",
+    "env_rollouts",
+    "episode_features",
+    "nac_vs_reinforce",
+    "plot_nac_vs_reinforce",
+    "reinforce_gradient",
+    "sample_rollouts",
+    "simulate",
+    "start_basis",
+]
 
 METHODS = ("nac", "reinforce")
 STOP_REASONS = ("sigma_min", "unstable", "stationary", "iterations")
@@ -458,9 +470,9 @@ def nac_vs_reinforce(lqr: ScalarLQR | None = None, k0: float = -0.2, sigma0: flo
     seed = _int("seed", seed, 0)
     runs = {m: _run(m, lqr, k0, sigma0, step_size, iterations, episodes, horizon, sigma_min,
                     bool(start_baseline), np.random.default_rng(seed)) for m in METHODS}
-    settings = dict(k0=k0, sigma0=sigma0, step_size=step_size, iterations=iterations,
-                    episodes_per_iter=episodes, horizon=horizon, seed=seed,
-                    sigma_min=sigma_min, start_baseline=bool(start_baseline))
+    settings = {"k0": k0, "sigma0": sigma0, "step_size": step_size, "iterations": iterations,
+                    "episodes_per_iter": episodes, "horizon": horizon, "seed": seed,
+                    "sigma_min": sigma_min, "start_baseline": bool(start_baseline)}
     return NACComparison(lqr, runs["nac"], runs["reinforce"], float(optimal_gain(lqr)),
                          float(-riccati(lqr) * lqr.m0), settings)
 
@@ -531,7 +543,7 @@ def plot_nac_vs_reinforce(result: NACComparison, path, exact: bool = True) -> Pa
     ax.axvline(k_star, color="w", lw=0.8, ls=":")
     ax.set(xlabel="gain $k$", ylabel=r"exploration std $\sigma$", xlim=(k_lo, k_hi),
            title=r"sampled gradients, policy $\mathcal{N}(u\,|\,kx,\sigma^2)$")
-    ax.legend(loc="lower right", fontsize=8, framealpha=0.9)
+    ax.legend(loc="upper left", fontsize=8, framealpha=0.9)  # the paths leave it empty
     ax2.set(xlabel="iteration", ylabel=r"$J^* - J(k,\sigma)$ (closed form)",
             title=f"return along the path ($J^*$ = {J_star:.4f})")
     ax2.legend(fontsize=8)

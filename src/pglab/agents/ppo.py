@@ -136,7 +136,7 @@ def make_ppo(cfg: PPOConfig, obs_dim: int, action: ActionSpec) -> OnPolicyAgent:
             grads, m = jax.grad(loss_fn, has_aux=True)(params, mb, state["kl_beta"])
             direction, opt = tx.update(grads, opt, params)
             params = optax.apply_updates(params, apply_lr(direction, cfg.lr, lr_fraction))
-            return (params, opt), {**m, "grad_norm": optax.global_norm(grads)}
+            return (params, opt), {**m, "grad_norm": optax.tree.norm(grads)}
 
         (params, opt), metrics = minibatch_epochs(k_epochs, (params, state["opt"]), batch,
                                                   cfg.epochs, cfg.minibatch_size, step)

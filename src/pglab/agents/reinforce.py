@@ -158,7 +158,7 @@ def make_reinforce(cfg: ReinforceConfig, obs_dim: int, action: ActionSpec) -> On
                                          lr_fraction, obs, ret, cfg.value_epochs,
                                          cfg.value_minibatch_size)
         metrics = {"policy_loss": loss, "entropy": entropy, "value_loss": v_loss,
-                   "grad_norm": optax.global_norm(grads), "lr": cfg.lr * lr_fraction,
+                   "grad_norm": optax.tree.norm(grads), "lr": cfg.lr * lr_fraction,
                    "explained_variance": explained_variance(ret, flatten_time(values))}
         return {"policy": new_policy, "opt": opt, "value": v, "value_opt": v_opt,
                 "key": key}, metrics

@@ -26,6 +26,7 @@ from pglab.envs import bandit  # noqa: E402,F401
 from pglab.envs.vector import PolicySpec, make_vec_env, policy_spec, true_next_obs  # noqa: E402
 
 __all__ += ["PolicySpec", "make_vec_env", "policy_spec", "true_next_obs"]
+
 # pglab/LQR-v0 (a linear-quadratic regulator), pglab/TwoState-v0 and pglab/FiniteMDP-v0 (a
 # pglab.theory FiniteMDP as an env). Neither module imports pglab.theory at import time.
-from pglab.envs import finite, lqr  # noqa: E402,F401
+from pglab.envs import finite, lqr  # noqa: F401

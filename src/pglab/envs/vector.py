@@ -92,9 +92,13 @@ def make_vec_env(env_id: str, n_envs: int, *, vectorization: str = "sync",
     # make_env gives the friendly errors (unknown id, missing dependency, bad limits).
     make_env(env_id, max_episode_steps=max_episode_steps, **kwargs).close()
     extra = {} if max_episode_steps is None else {"max_episode_steps": int(max_episode_steps)}
+    vector_kwargs: dict[str, Any] = {"autoreset_mode": AutoresetMode.SAME_STEP}
+    if vectorization == "async":
+        # Forking a process that runs JAX's thread pools can deadlock the child; spawn
+        # starts clean interpreters (slower to start, safe).
+        vector_kwargs["context"] = "spawn"
     return gymnasium.make_vec(env_id, int(n_envs), vectorization_mode=vectorization,
-                              vector_kwargs={"autoreset_mode": AutoresetMode.SAME_STEP},
-                              **extra, **kwargs)
+                              vector_kwargs=vector_kwargs, **extra, **kwargs)
 
 
 def true_next_obs(obs: np.ndarray, info: dict, done: np.ndarray) -> np.ndarray:

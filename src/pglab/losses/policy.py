@@ -180,7 +180,8 @@ def clipped_surrogate_loss(log_prob: jax.Array, old_log_prob: jax.Array,
 
 
 def kl_penalty_loss(log_prob: jax.Array, old_log_prob: jax.Array, advantages: jax.Array,
-                    kl: jax.Array, beta: float | jax.Array) -> tuple[jax.Array, dict[str, jax.Array]]:
+                    kl: jax.Array,
+                    beta: float | jax.Array) -> tuple[jax.Array, dict[str, jax.Array]]:
     """PPO's KL-penalised loss −Ê[r Â] + β Ê[KL(π_old(·|s) ‖ π_θ(·|s))].
 
     Args:

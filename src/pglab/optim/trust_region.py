@@ -155,7 +155,7 @@ def conjugate_gradient(matvec: Callable[[PyTree], PyTree], b: PyTree, iters: int
     """
     iters = _check_count("iters", iters)
     _check_nonnegative("tol", tol)
-    x, _ = jax.scipy.sparse.linalg.cg(matvec, b, x0=x0, tol=tol, atol=0.0, maxiter=3)
+    x, _ = jax.scipy.sparse.linalg.cg(matvec, b, x0=x0, tol=tol, atol=0.0, maxiter=iters)
     return x
 
 
