@@ -21,10 +21,12 @@ import gymnasium
 import numpy as np
 from gymnasium import spaces
 from gymnasium.vector import AutoresetMode
+from gymnasium.wrappers import FlattenObservation
 
 from pglab.envs.make import _env_name, make_env
 
-__all__ = ["PolicySpec", "make_vec_env", "policy_spec", "true_next_obs", "VECTORIZATION"]
+__all__ = ["PolicySpec", "make_vec_env", "one_hot_observations", "policy_spec", "true_next_obs",
+           "VECTORIZATION"]
 
 VECTORIZATION = ("sync", "async")
 
@@ -71,8 +73,15 @@ def policy_spec(env: gymnasium.Env, algo: str = "this agent") -> PolicySpec:
                      f"and Dict action spaces are not supported.")
 
 
+def one_hot_observations(env: gymnasium.Env) -> bool:
+    """Whether env's observations are state indices (``Discrete``), which the on-policy
+    loop feeds to the networks one-hot (``gymnasium.wrappers.FlattenObservation``)."""
+    return isinstance(env.observation_space, spaces.Discrete)
+
+
 def make_vec_env(env_id: str, n_envs: int, *, vectorization: str = "sync",
-                 max_episode_steps: int | None = None, **kwargs: Any) -> gymnasium.vector.VectorEnv:
+                 max_episode_steps: int | None = None, one_hot: bool = False,
+                 **kwargs: Any) -> gymnasium.vector.VectorEnv:
     """``n_envs`` copies of ``env_id`` in a gymnasium vector env with SAME_STEP autoreset.
 
     Args:
@@ -81,6 +90,8 @@ def make_vec_env(env_id: str, n_envs: int, *, vectorization: str = "sync",
         vectorization: ``sync`` (one process; its sub-envs can be snapshotted for exact
             resume) or ``async`` (one subprocess per sub-env).
         max_episode_steps: overrides the registered time limit.
+        one_hot: wrap each sub-env in ``FlattenObservation`` (Discrete observations become
+            one-hot vectors; see `one_hot_observations`).
         **kwargs: passed to the env's constructor.
 
     The caller seeds with ``vec.reset(seed=s)``, which seeds sub-env i with s + i.
@@ -97,8 +108,9 @@ def make_vec_env(env_id: str, n_envs: int, *, vectorization: str = "sync",
         # Forking a process that runs JAX's thread pools can deadlock the child; spawn
         # starts clean interpreters (slower to start, safe).
         vector_kwargs["context"] = "spawn"
+    wrappers = [FlattenObservation] if one_hot else None
     return gymnasium.make_vec(env_id, int(n_envs), vectorization_mode=vectorization,
-                              vector_kwargs=vector_kwargs, **extra, **kwargs)
+                              vector_kwargs=vector_kwargs, wrappers=wrappers, **extra, **kwargs)
 
 
 def true_next_obs(obs: np.ndarray, info: dict, done: np.ndarray) -> np.ndarray:

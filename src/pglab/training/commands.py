@@ -243,12 +243,17 @@ def _onpolicy_policy(spec: Any, ckpt: Path, render_mode: str | None):
 
     from pglab.agents.onpolicy import ActionSpec
     from pglab.data import ObsNormalizer
+    from gymnasium.wrappers import FlattenObservation
+
     from pglab.envs import make_env, policy_spec
+    from pglab.envs.vector import one_hot_observations
     from pglab.training.onpolicy import programs
     from pglab.training.rundir import read_json
 
     env = make_env(spec.env_id, max_episode_steps=spec.loop.max_episode_steps,
                    render_mode=render_mode)
+    if one_hot_observations(env):
+        env = FlattenObservation(env)
     pspec = policy_spec(env, spec.algo.upper())
     progs = programs(spec.algo, spec.agent, pspec.obs_dim,
                      ActionSpec(pspec.discrete, pspec.act_dim))

@@ -31,13 +31,14 @@ from typing import Any, Sequence
 import jax
 import jax.numpy as jnp
 import numpy as np
+from gymnasium.wrappers import FlattenObservation
 
 from pglab.agents import ALGORITHMS
 from pglab.agents.onpolicy import ActionSpec
 from pglab.config import check_choice, check_int
 from pglab.data import ObsNormalizer, RewardScaler
 from pglab.envs import make_env, make_vec_env, policy_spec, true_next_obs
-from pglab.envs.vector import VECTORIZATION
+from pglab.envs.vector import VECTORIZATION, one_hot_observations
 from pglab.io import atomic_write
 from pglab.progress import training_progress
 from pglab.runtime import pinned
@@ -141,14 +142,16 @@ def programs(algo: str, cfg: Any, obs_dim: int, action: ActionSpec) -> OnPolicyP
 class Lane:
     """One seed: its vector env, normalisers, evaluation env, episode statistics and logs."""
 
-    def __init__(self, spec: RunSpec, seed: int, run_dir: Path, pspec):
+    def __init__(self, spec: RunSpec, seed: int, run_dir: Path, pspec, one_hot: bool):
         cfg, loop = spec.agent, spec.loop
         self.seed, self.run_dir, self.pspec = seed, run_dir, pspec
         self.n_envs = cfg.n_envs
         self.vec = make_vec_env(spec.env_id, cfg.n_envs, vectorization=loop.vectorization,
-                                max_episode_steps=loop.max_episode_steps)
+                                max_episode_steps=loop.max_episode_steps, one_hot=one_hot)
         self.eval_env = make_env(spec.env_id, seed + loop.eval_seed_offset,
                                  max_episode_steps=loop.max_episode_steps)
+        if one_hot:
+            self.eval_env = FlattenObservation(self.eval_env)
         self.obs_norm = ObsNormalizer(pspec.obs_dim, cfg.obs_clip, cfg.on("obs_normalization"))
         self.reward_scaler = RewardScaler(cfg.n_envs, cfg.gamma, cfg.reward_clip,
                                           cfg.on("reward_scaling"))
@@ -283,7 +286,8 @@ def _train(spec: RunSpec, quiet: bool) -> list[dict]:
     if spec.tensorboard:
         _tensorboard_writers([])
     probe = make_env(spec.env_id, spec.seeds[0], max_episode_steps=spec.loop.max_episode_steps)
-    pspec = policy_spec(probe, spec.algo.upper())
+    one_hot = one_hot_observations(probe)
+    pspec = policy_spec(FlattenObservation(probe) if one_hot else probe, spec.algo.upper())
     probe.close()
     status = _ready_lanes(spec, dirs)
     summaries = {seed: read_json(d / "done.json") for seed, d, s in status if s == "done"}
@@ -293,17 +297,17 @@ def _train(spec: RunSpec, quiet: bool) -> list[dict]:
         latest = latest_checkpoint(d / "checkpoints")
         groups[latest[0] if latest else 0].append((seed, d))
     for start in sorted(groups):
-        for summary in _train_group(spec, groups[start], start, pspec, quiet):
+        for summary in _train_group(spec, groups[start], start, pspec, one_hot, quiet):
             summaries[summary["seed"]] = summary
     return [summaries[s] for s in spec.seeds]
 
 
 def _train_group(spec: RunSpec, members: list[tuple[int, Path]], start: int, pspec,
-                 quiet: bool) -> list[dict]:
+                 one_hot: bool, quiet: bool) -> list[dict]:
     cfg, loop = spec.agent, spec.loop
     action = ActionSpec(pspec.discrete, pspec.act_dim)
     progs = programs(spec.algo, cfg, pspec.obs_dim, action)
-    lanes = [Lane(spec, seed, d, pspec) for seed, d in members]
+    lanes = [Lane(spec, seed, d, pspec, one_hot) for seed, d in members]
     states = progs.init(jnp.asarray([lane.seed for lane in lanes], jnp.uint32))
     elapsed0 = 0.0
     batch = cfg.batch_size
