@@ -21,8 +21,9 @@ from pglab.progress import progress_bar, status
 @dataclass(frozen=True)
 class Demo:
     """Run the demo: exact methods vs their bounds, vanilla vs natural gradients on the
-    two-state problem and the LQR, Li et al.'s hard instance, and TD3 vs TD3-ALD on
-    Pendulum; plots and report.md."""
+    two-state problem and the LQR, eNAC vs REINFORCE on the LQR, Li et al.'s hard instance,
+    the continuous bandit, TD3 vs TD3-ALD on Pendulum and PPO vs TRPO on CartPole; plots
+    and report.md."""
 
     out: Path = Path("demo-output")
     """output directory for plots, tables and report.md"""
@@ -117,6 +118,7 @@ def _hard(out, quiet):
 
 
 DEEP_STEPS, DEEP_SEEDS = 5_000, (0, 1)
+ONPOLICY_STEPS = 15_000
 
 
 def _td3_vs_td3_ald(out, quiet):
@@ -152,6 +154,56 @@ def _td3_vs_td3_ald(out, quiet):
             f"directories are under runs/.", rows)
 
 
+def _nac_lqr(out, quiet):
+    from pglab.agents.nac import nac_vs_reinforce, plot_nac_vs_reinforce
+
+    with status("eNAC vs REINFORCE on the scalar LQR", quiet):
+        result = nac_vs_reinforce()
+    plot_nac_vs_reinforce(result, out / "nac_lqr.png")
+    rows = [{"method": name, "steps": len(run.k) - 1, "final k": float(run.k[-1]),
+             "final σ": float(run.sigma[-1]), "k*": float(result.k_star)}
+            for name, run in (("eNAC", result.nac), ("REINFORCE", result.reinforce))]
+    return ("nac_lqr", "Episodic natural actor-critic vs REINFORCE on the scalar LQR",
+            "Sampled gradients (100 episodes of 50 steps per iteration) with fixed-length steps "
+            "in (k, σ) from (−0.2, 1): eNAC's compatible critic recovers the natural gradient "
+            "and reaches the optimal gain k* while σ is still large; REINFORCE shrinks σ first "
+            "and stops short of k* (Peters & Schaal 2008; theory.md §7).", rows)
+
+
+def _ppo_vs_trpo(out, quiet):
+    import dataclasses
+    import shutil
+
+    from pglab.agents import agent_config
+    from pglab.results import learning_curve, plot_learning_curves
+    from pglab.training import train
+    from pglab.training.offpolicy import RunSpec, run_dirs
+    from pglab.training.onpolicy import OnPolicyLoopConfig
+
+    loop = OnPolicyLoopConfig(steps=ONPOLICY_STEPS, eval_every=5_000, eval_episodes=3)
+    # PPO with rl-baselines3-zoo's CartPole settings; TRPO with its defaults.
+    configs = {"ppo": dict(n_envs=8, n_steps=32, minibatch_size=256, gae_lambda=0.8,
+                           gamma=0.98, epochs=20, lr=1e-3), "trpo": dict(n_steps=512)}
+    groups, rows = {}, []
+    for algo, changes in configs.items():
+        cfg = dataclasses.replace(agent_config(algo), **changes)
+        spec = RunSpec(algo, "CartPole-v1", DEEP_SEEDS, out / "runs" / algo, cfg, loop)
+        shutil.rmtree(spec.out, ignore_errors=True)
+        train(spec, quiet=quiet)
+        groups[algo] = run_dirs(spec)
+        steps, mean, std = learning_curve(groups[algo])
+        rows.append({"agent": algo, "final return": float(mean[-1]), "± std": float(std[-1]),
+                     "best mean return": float(mean.max())})
+    plot_learning_curves(groups, out / "ppo_vs_trpo.png",
+                         title=f"CartPole-v1, {len(DEEP_SEEDS)} seeds (band: ± ½ std)")
+    return ("ppo_vs_trpo", "On-policy agents: PPO vs TRPO on CartPole-v1",
+            f"PPO (clipped surrogate; rl-zoo's CartPole settings: 8 envs × 32 steps, 20 epochs) "
+            f"against TRPO (δ = 0.01, 10 CG iterations, backtracking line search; 512-step "
+            f"rollouts); {ONPOLICY_STEPS} env steps, evaluation every 5000 steps over 3 "
+            f"deterministic episodes, seeds {', '.join(map(str, DEEP_SEEDS))} trained together. "
+            f"500 is the maximum return.", rows)
+
+
 def _bandit(out, quiet):
     from pglab.envs import bandit
 
@@ -173,7 +225,8 @@ def _bandit(out, quiet):
             f"{cfg['steps']} steps, 20 seeds.", rows)
 
 
-SECTIONS = (_compare, _exact_vs_sampled, _two_state, _lqr, _hard, _bandit, _td3_vs_td3_ald)
+SECTIONS = (_compare, _exact_vs_sampled, _two_state, _lqr, _nac_lqr, _hard, _bandit,
+            _td3_vs_td3_ald, _ppo_vs_trpo)
 
 
 def main(cfg: Demo) -> int:
