@@ -57,9 +57,38 @@ def _training(name: str) -> tuple[Callable[[], type], Callable[[], Callable]]:
     return config, handler
 
 
+def _sweep() -> tuple[Callable[[], type], Callable[[], Callable]]:
+    def config():
+        from pglab.runner import commands
+        return commands.Sweep
+
+    def handler():
+        from pglab.runner import commands
+        return commands.sweep
+
+    return config, handler
+
+
+def _report() -> tuple[Callable[[], type], Callable[[], Callable]]:
+    def config():
+        from pglab.results import commands
+        return commands.Report
+
+    def handler():
+        from pglab.results import commands
+        return commands.report
+
+    return config, handler
+
+
 TREE: dict[str, dict[str, Command] | Command] = {
-    "train": Command("Train a deep agent (ddpg, td3, sac, td3-ald) on a gymnasium env, one "
-                     "or several seeds.", *_training("train")),
+    "train": Command("Train a deep agent (ddpg, td3, sac, td3-ald, reinforce, a2c, npg, "
+                     "trpo, ppo, ppo-kl) on a gymnasium env, one or several seeds.",
+                     *_training("train")),
+    "sweep": Command("Run a sweep spec (configurations × envs × grids × seeds) on a backend.",
+                     *_sweep()),
+    "report": Command("Report of a sweep directory: curves, tables, sensitivity, IQM "
+                      "intervals (report.md and report.html).", *_report()),
     "eval": Command("Evaluate a run directory's newest checkpoint (optionally record a video).",
                     *_training("eval")),
     "theory": {

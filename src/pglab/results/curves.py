@@ -58,7 +58,8 @@ def plot_learning_curves(groups: Mapping[str, Sequence[str | os.PathLike]],
     fig, ax = plt.subplots(figsize=(6.4, 4.0))
     for label, dirs in groups.items():
         steps, mean, std = learning_curve(dirs, smoothing)
-        line, = ax.plot(steps, mean, label=f"{label} ({len(dirs)} seeds)")
+        n = len(dirs)
+        line, = ax.plot(steps, mean, label=f"{label} ({n} seed{'' if n == 1 else 's'})")
         ax.fill_between(steps, mean - std / 2, mean + std / 2, color=line.get_color(),
                         alpha=0.2, linewidth=0)
     ax.set_xlabel("environment steps")
@@ -66,5 +67,5 @@ def plot_learning_curves(groups: Mapping[str, Sequence[str | os.PathLike]],
     if title:
         ax.set_title(title)
     ax.grid(alpha=0.3)
-    ax.legend()
+    ax.legend(fontsize="small")  # long labels (config [grid point]) must not hide the curves
     return save_figure(fig, path)

@@ -96,10 +96,33 @@ def _split_settings(settings: dict, agent_cfg: Any, loop_cfg: Any) -> tuple[dict
     return agent, loop
 
 
+def resolve_configs(algo: str, preset: str | None, layers: list[tuple[str, dict]]
+                    ) -> tuple[Any, Any]:
+    """The validated (agent, loop) configs of ``algo``/``preset`` with each layer of settings
+    applied in turn; a layer is (source name for messages, {key: value}) with flat keys,
+    ``agent.``/``loop.`` prefixes or ``agent:``/``loop:`` sub-mappings."""
+    from pglab.agents import agent_config
+    from pglab.training.offpolicy import default_loop_config
+
+    agent = agent_config(algo, preset)
+    loop = default_loop_config(algo)
+    for source, settings in layers:
+        a, l = _split_settings(settings, agent, loop)
+        try:
+            agent = apply_overrides(agent, a, source=source)
+        except ValueError as e:
+            if "unknown key" in str(e) and a:
+                loop_names = {f.name for f in dataclasses.fields(loop)}
+                raise ValueError(f"{e} (loop settings: {', '.join(sorted(loop_names))})") \
+                    from None
+            raise
+        loop = apply_overrides(loop, l, source=source)
+    return agent, loop
+
+
 def build_spec(cfg: Train):
     """Resolve CLI options, YAML and --set into a validated `RunSpec`."""
-    from pglab.agents import agent_config
-    from pglab.training.offpolicy import RunSpec, default_loop_config
+    from pglab.training.offpolicy import RunSpec
 
     if cfg.resume:
         return _resume_spec(cfg)
@@ -120,20 +143,8 @@ def build_spec(cfg: Train):
     seeds = tuple(cfg.seeds) if cfg.seeds else (
         (cfg.seed,) if cfg.seed is not None else tuple(np.atleast_1d(top.get("seeds", top.get(
             "seed", 0))).tolist()))
-    agent = agent_config(algo, preset)
-    loop = default_loop_config(algo)
-    sets = parse_assignments(cfg.set)
-    for source, settings in (("--config", file_settings), ("--set", sets)):
-        a, l = _split_settings(settings, agent, loop)
-        try:
-            agent = apply_overrides(agent, a, source=source)
-        except ValueError as e:
-            if "unknown key" in str(e) and a:
-                loop_names = {f.name for f in dataclasses.fields(loop)}
-                raise ValueError(f"{e} (loop settings: {', '.join(sorted(loop_names))})") \
-                    from None
-            raise
-        loop = apply_overrides(loop, l, source=source)
+    agent, loop = resolve_configs(algo, preset, [("--config", file_settings),
+                                                 ("--set", parse_assignments(cfg.set))])
     loop_changes = {k: v for k, v in (("steps", cfg.steps or top.get("steps")),
                                       ("eval_every", cfg.eval_every),
                                       ("eval_episodes", cfg.eval_episodes)) if v is not None}

@@ -1,0 +1,28 @@
+"""`pglab report`: the report of a sweep directory."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import tyro
+
+
+@dataclass(frozen=True)
+class Report:
+    """Write report.md, a self-contained report.html, plots and CSV tables for a sweep."""
+
+    sweep_dir: tyro.conf.Positional[Path]
+    """A directory written by pglab sweep (the one holding plan.json)."""
+    out: Path | None = None
+    """Where to write the report (default SWEEP_DIR/report/)."""
+    last_k: int = 5
+    """Final score of a run: the mean of its last k evaluations."""
+    smoothing: int = 1
+    """Moving average over this many evaluations in the learning-curve plots."""
+
+
+def report(cfg: Report) -> int:
+    from pglab.results.report import report_command
+
+    return report_command(cfg.sweep_dir, cfg.out, cfg.last_k, cfg.smoothing)

@@ -1,0 +1,8 @@
+"""Sweeps: specs (YAML) → plans (run specs in deterministic directories) → backends."""
+
+from pglab.runner.backends import BACKENDS, SweepStatus, run_plan
+from pglab.runner.plan import Plan, estimate_seconds, expand, write_plan
+from pglab.runner.spec import SpecError, SweepSpec, load_sweep, parse_sweep, scaled
+
+__all__ = ["BACKENDS", "Plan", "SpecError", "SweepSpec", "SweepStatus", "estimate_seconds",
+           "expand", "load_sweep", "parse_sweep", "run_plan", "scaled", "write_plan"]

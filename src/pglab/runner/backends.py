@@ -1,0 +1,265 @@
+"""Running a plan: in this process, on a pool of worker processes, or on a Ray cluster.
+
+* ``local``: the groups one after another in this process; the seeds of a group (one
+  configuration × env × grid point) train together through the multi-seed path.
+* ``process``: one run (one seed) per task on a pool of ``workers`` processes, each pinned
+  to its own CPU. A worker that dies (SIGKILL, out of memory) breaks the pool; the pool is
+  rebuilt and the unfinished runs are resubmitted, up to ``retries`` times each.
+* ``ray``: one run per Ray task (``max_retries=retries``, so Ray reschedules a task whose
+  worker died) on the cluster at ``address`` ("auto" joins a running one; None starts a
+  local instance).
+
+Every task is `pglab.training.train` on a run directory, which skips finished runs and
+resumes interrupted ones from their checkpoints, truncating their CSVs to the checkpoint;
+so a retried or rerun task never duplicates or loses rows, and rerunning a whole sweep
+continues it.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import dataclasses
+import multiprocessing
+import os
+import threading
+import time
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+from pglab.runner.plan import Plan
+
+__all__ = ["BACKENDS", "Task", "tasks_of", "run_plan", "SweepStatus"]
+
+BACKENDS = ("local", "process", "ray")
+
+
+@dataclasses.dataclass(frozen=True)
+class Task:
+    """A unit of work: a RunSpec (one or several seeds) and its run directories."""
+
+    spec: Any
+    run_dirs: tuple[Path, ...]
+    steps: int
+
+    @property
+    def label(self) -> str:
+        s = self.spec
+        return f"{s.out.parent.parent.name}/{s.env_id}/{s.out.name} seeds " \
+               f"{','.join(map(str, s.seeds))}"
+
+
+def tasks_of(plan: Plan, per_seed: bool) -> list[Task]:
+    out = []
+    for g in plan.groups:
+        if per_seed:
+            for seed in g.spec.seeds:
+                spec = dataclasses.replace(g.spec, seeds=(seed,))
+                out.append(Task(spec, (g.spec.out / f"seed={seed}",), g.spec.loop.steps))
+        else:
+            out.append(Task(g.spec, tuple(g.run_dirs), g.spec.loop.steps))
+    return out
+
+
+# ---------------------------------------------------------------------------------------
+# progress: read from the run directories, so every backend reports the same way
+
+
+def _last_step(run_dir: Path) -> int:
+    if (run_dir / "done.json").exists():
+        return -1
+    path = run_dir / "train.csv"
+    try:
+        with open(path, "rb") as f:
+            f.seek(0, os.SEEK_END)
+            f.seek(max(0, f.tell() - 4096))
+            lines = f.read().decode(errors="replace").strip().splitlines()
+        return int(float(lines[-1].split(",", 1)[0])) if len(lines) > 1 else 0
+    except (OSError, ValueError, IndexError):
+        return 0
+
+
+class SweepStatus:
+    """Runs done / running / failed / left, env steps so far, rate and ETA."""
+
+    def __init__(self, tasks: Sequence[Task]):
+        self.tasks = list(tasks)
+        self.running: set[int] = set()
+        self.failed: dict[int, str] = {}
+        self.t0 = time.perf_counter()
+        self.steps0 = self.steps_done()
+        self.lock = threading.Lock()
+
+    def steps_done(self) -> int:
+        total = 0
+        for t in self.tasks:
+            for d in t.run_dirs:
+                s = _last_step(d)
+                total += t.steps if s < 0 else min(s, t.steps)
+        return total
+
+    def counts(self) -> dict[str, int]:
+        runs = [(i, d) for i, t in enumerate(self.tasks) for d in t.run_dirs]
+        done = sum((d / "done.json").exists() for _, d in runs)
+        running = sum(1 for i, d in runs if i in self.running and not (d / "done.json").exists())
+        failed = sum(1 for i, d in runs if i in self.failed)
+        return {"done": done, "running": running, "failed": failed,
+                "left": len(runs) - done - running - failed}
+
+    def line(self) -> str:
+        c = self.counts()
+        total = sum(t.steps * len(t.run_dirs) for t in self.tasks)
+        done = self.steps_done()
+        dt = time.perf_counter() - self.t0
+        rate = (done - self.steps0) / dt if dt > 0 else 0.0
+        eta = (total - done) / rate if rate > 0 else float("nan")
+        eta_s = "–" if eta != eta else time.strftime("%H:%M:%S", time.gmtime(eta))
+        return (f"runs: {c['done']} done, {c['running']} running, {c['failed']} failed, "
+                f"{c['left']} left · {done:,}/{total:,} env steps · {rate:,.0f} steps/s · "
+                f"ETA {eta_s}")
+
+
+class _Display:
+    """A rich status line refreshed from the run directories every `period` seconds."""
+
+    def __init__(self, status: SweepStatus, quiet: bool, period: float = 2.0):
+        self.status, self.quiet, self.period = status, quiet, period
+        self._stop = threading.Event()
+
+    def __enter__(self):
+        if self.quiet:
+            return self
+        from rich.console import Console
+        self.console = Console(stderr=True)
+        self.live = self.console.status(self.status.line())
+        self.live.__enter__()
+        self.thread = threading.Thread(target=self._loop, daemon=True)
+        self.thread.start()
+        return self
+
+    def _loop(self):
+        while not self._stop.wait(self.period):
+            self.live.update(self.status.line())
+
+    def __exit__(self, *exc):
+        self._stop.set()
+        if not self.quiet:
+            self.thread.join()
+            self.live.__exit__(*exc)
+            self.console.print(self.status.line(), highlight=False)
+
+
+# ---------------------------------------------------------------------------------------
+# backends
+
+
+def _run_task(spec: Any) -> list[dict]:
+    from pglab.training import train
+    return train(spec, quiet=True)
+
+
+def _run_local(tasks: list[Task], status: SweepStatus, **_: Any) -> None:
+    for i, task in enumerate(tasks):
+        status.running.add(i)
+        try:
+            _run_task(task.spec)
+        except ValueError as e:  # a diverged or refused run: the others go on
+            status.failed[i] = str(e)
+        finally:
+            status.running.discard(i)
+
+
+def _pin_worker(cpus) -> None:
+    # Each pool process takes one CPU of the queue, so N workers use N distinct cores.
+    if hasattr(os, "sched_setaffinity"):
+        try:
+            os.sched_setaffinity(0, {cpus.get_nowait()})
+        except Exception:  # noqa: BLE001 - more workers than CPUs: leave it unpinned
+            pass
+
+
+def _run_process(tasks: list[Task], status: SweepStatus, workers: int = 2,
+                 retries: int = 3, **_: Any) -> None:
+    ctx = multiprocessing.get_context("spawn")  # fork + JAX threads can deadlock
+    # The workers pin themselves; the runs must not re-pin (RunSpec.cpu=None).
+    pending = {i: dataclasses.replace(t.spec, cpu=None) for i, t in enumerate(tasks)}
+    attempts = {i: 0 for i in pending}
+    while pending:
+        cpus = ctx.Queue()
+        allowed = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") \
+            else list(range(os.cpu_count() or 1))
+        for k in range(workers):
+            cpus.put(allowed[k % len(allowed)])
+        broken = False
+        with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
+                                    initializer=_pin_worker, initargs=(cpus,)) as pool:
+            futures = {}
+            for i, spec in pending.items():
+                attempts[i] += 1
+                futures[pool.submit(_run_task, spec)] = i
+                status.running.add(i)
+            for fut in cf.as_completed(futures):
+                i = futures[fut]
+                status.running.discard(i)
+                try:
+                    fut.result()
+                    pending.pop(i)
+                except cf.process.BrokenProcessPool:
+                    broken = True  # a worker died: every unfinished task is resubmitted
+                except ValueError as e:
+                    status.failed[i] = str(e)
+                    pending.pop(i)
+        if broken:
+            for i in [i for i in pending if attempts[i] > retries]:
+                status.failed[i] = f"worker died {attempts[i]} times"
+                pending.pop(i)
+        status.running.clear()
+
+
+def _run_ray(tasks: list[Task], status: SweepStatus, address: str | None = None,
+             retries: int = 3, **_: Any) -> None:
+    try:
+        import ray
+    except ImportError:
+        raise ValueError("--backend ray needs Ray: pip install 'pglab[ray]'") from None
+    started = False
+    if not ray.is_initialized():
+        ray.init(address=address, include_dashboard=False, log_to_driver=False,
+                 configure_logging=False)
+        started = True
+    try:
+        remote = ray.remote(num_cpus=1, max_retries=retries, retry_exceptions=False)(_run_task)
+        refs = {}
+        for i, t in enumerate(tasks):
+            refs[remote.remote(t.spec)] = i
+            status.running.add(i)
+        waiting = list(refs)
+        while waiting:
+            ready, waiting = ray.wait(waiting, num_returns=1)
+            for ref in ready:
+                i = refs[ref]
+                status.running.discard(i)
+                try:
+                    ray.get(ref)
+                except Exception as e:  # noqa: BLE001 - Ray wraps the task's exception
+                    cause = getattr(e, "cause", None)
+                    status.failed[i] = str(cause or e)
+    finally:
+        if started:
+            ray.shutdown()
+
+
+_BACKENDS: dict[str, tuple[Callable, bool]] = {
+    "local": (_run_local, False), "process": (_run_process, True), "ray": (_run_ray, True)}
+
+
+def run_plan(plan: Plan, backend: str = "local", *, workers: int = 2, address: str | None = None,
+             retries: int = 3, quiet: bool = False) -> SweepStatus:
+    """Run every unfinished run of ``plan``; returns the final status (failures included)."""
+    if backend not in _BACKENDS:
+        raise ValueError(f"--backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+    fn, per_seed = _BACKENDS[backend]
+    tasks = tasks_of(plan, per_seed)
+    status = SweepStatus(tasks)
+    with _Display(status, quiet):
+        fn(tasks, status, workers=workers, address=address, retries=retries)
+    return status

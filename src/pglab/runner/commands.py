@@ -1,0 +1,88 @@
+"""`pglab sweep`: expand a sweep spec, print the plan, run it on a backend."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+import tyro
+
+
+@dataclass(frozen=True)
+class Sweep:
+    """Run a sweep spec: configurations × envs × grids × seeds (see README, "Sweeps")."""
+
+    spec: tyro.conf.Positional[Path]
+    """The sweep spec (YAML), e.g. studies/td3_ald.yaml."""
+    out: Path | None = None
+    """Sweep directory (default sweeps/NAME, or sweeps/NAME-scaleF with --scale F < 1)."""
+    scale: float = 1.0
+    """Shrink steps, evaluation, seeds and grids by this factor in (0, 1] (rule in the README)."""
+    backend: Literal["local", "process", "ray"] = "local"
+    """local: in this process, seeds together; process: one run per worker; ray: Ray tasks."""
+    workers: int = 2
+    """Worker processes of the process backend."""
+    address: str | None = None
+    """Ray cluster to join: auto or HOST:PORT (default: start a local Ray instance)."""
+    retries: int = 3
+    """Times a run whose worker died is resubmitted (process and ray backends)."""
+    dry_run: bool = False
+    """Print the plan and stop."""
+    quiet: bool = False
+    """No progress display."""
+
+
+def default_out(name: str, scale: float) -> Path:
+    return Path("sweeps") / (name if scale == 1 else f"{name}-scale{scale:g}")
+
+
+def plan_lines(plan, backend: str, workers: int) -> list[str]:
+    from pglab.runner.plan import estimate_seconds
+
+    sw = plan.sweep
+    lines = [f"sweep {sw.name!r} (scale {plan.scale:g}) → {plan.out}",
+             f"  {len(sw.configs)} configurations × {len(sw.envs)} envs, seeds "
+             f"{', '.join(map(str, sw.seeds))}; {sw.steps:,} steps per run, evaluation every "
+             f"{sw.eval_every:,} steps over {sw.eval_episodes} episodes"]
+    for c in sw.configs:
+        n = sum(1 for g in plan.groups if g.config == c.name) // len(sw.envs)
+        grid = ", ".join(f"{k} ∈ {list(v)}" for k, v in c.grid.items()) or "no grid"
+        lines.append(f"  {c.name}: {c.algo}{' preset ' + c.preset if c.preset else ''}, "
+                     f"{n} grid point{'s' * (n != 1)} ({grid})")
+    workers_eff = 1 if backend == "local" else workers
+    est = estimate_seconds(plan, workers=workers_eff, multi_seed=backend == "local")
+    when = f"{est / 3600:.1f} h" if est >= 3600 else f"{est / 60:.0f} min"
+    lines.append(f"  {plan.n_runs} runs, {plan.env_steps:,} env steps; estimated "
+                 f"{when} on this machine with the {backend} backend"
+                 + (f" ({workers} workers)" if backend != "local" else ""))
+    return lines
+
+
+def sweep(cfg: Sweep) -> int:
+    from rich.console import Console
+
+    from pglab.runner import expand, load_sweep, run_plan, scaled, write_plan
+
+    if cfg.workers < 1:
+        raise ValueError(f"--workers must be >= 1, got {cfg.workers}")
+    if cfg.retries < 0:
+        raise ValueError(f"--retries must be >= 0, got {cfg.retries}")
+    spec = scaled(load_sweep(cfg.spec), cfg.scale)
+    out = cfg.out or default_out(spec.name, cfg.scale)
+    plan = expand(spec, out, cfg.scale)
+    console = Console(stderr=True)
+    for line in plan_lines(plan, cfg.backend, cfg.workers):
+        console.print(line, highlight=False, soft_wrap=True)
+    if cfg.dry_run:
+        return 0
+    write_plan(plan)
+    status = run_plan(plan, cfg.backend, workers=cfg.workers, address=cfg.address,
+                      retries=cfg.retries, quiet=cfg.quiet)
+    for i, msg in sorted(status.failed.items()):
+        console.print(f"failed: {status.tasks[i].label}: {msg}", highlight=False)
+    if status.failed:
+        return 1
+    console.print(f"sweep complete: {plan.n_runs} runs under {plan.out}; "
+                  f"pglab report {plan.out}", highlight=False)
+    return 0

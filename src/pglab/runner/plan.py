@@ -1,0 +1,174 @@
+"""Expanding a sweep into run specs with deterministic directories and stable ids.
+
+A sweep directory (a contract read by `pglab report` and users' scripts)::
+
+    OUT/plan.json                           the expanded plan (below)
+    OUT/sweep.yaml                          the spec as given
+    OUT/<config>/<env>/<grid point>/seed=S/ one run directory per run (pglab.training)
+
+``plan.json`` holds ``name, kind ("rl"), scale, created, steps, eval_every, eval_episodes,
+seeds, envs, configs {name: {algo, preset, grid_keys, summary}}, spec_hash`` and ``runs``:
+one entry per run with ``id, config, env, grid, grid_name, seed, run_dir`` (relative to
+OUT). A run's ``id`` is a hash of everything that determines its results (algorithm,
+env, resolved agent and loop configs, seed), so the same run has the same id in every
+sweep and on every machine.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+from pglab.config import config_to_dict
+from pglab.io import atomic_write
+from pglab.runner.spec import SpecError, SweepSpec, grid_name, grid_points, resolve
+
+__all__ = ["Group", "Plan", "expand", "write_plan", "estimate_seconds", "RATES"]
+
+
+@dataclass(frozen=True)
+class Group:
+    """One configuration × env × grid point: its seeds train together (multi-seed path)."""
+
+    config: str
+    env: str
+    grid: dict
+    grid_name: str
+    spec: Any
+    """A `pglab.training.offpolicy.RunSpec` with every seed, seed directories on."""
+    ids: tuple[str, ...]
+    """The stable id of each seed's run, in seed order."""
+
+    @property
+    def run_dirs(self) -> list[Path]:
+        return [self.spec.out / f"seed={s}" for s in self.spec.seeds]
+
+
+@dataclass(frozen=True)
+class Plan:
+    sweep: SweepSpec
+    out: Path
+    scale: float
+    groups: tuple[Group, ...]
+
+    @property
+    def n_runs(self) -> int:
+        return sum(len(g.spec.seeds) for g in self.groups)
+
+    @property
+    def env_steps(self) -> int:
+        return sum(g.spec.loop.steps * len(g.spec.seeds) for g in self.groups)
+
+    def to_json(self) -> dict:
+        sw = self.sweep
+        configs = {c.name: {"algo": c.algo, "preset": c.preset, "grid_keys": list(c.grid),
+                            "summary": c.summary} for c in sw.configs}
+        runs = []
+        for g in self.groups:
+            for seed, rid in zip(g.spec.seeds, g.ids):
+                runs.append({"id": rid, "config": g.config, "env": g.env, "grid": g.grid,
+                             "grid_name": g.grid_name, "seed": seed,
+                             "run_dir": f"{g.config}/{g.env}/{g.grid_name}/seed={seed}"})
+        return {"name": sw.name, "kind": "rl", "scale": self.scale,
+                "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+                "steps": sw.steps, "eval_every": sw.eval_every,
+                "eval_episodes": sw.eval_episodes, "seeds": list(sw.seeds),
+                "envs": list(sw.envs), "configs": configs,
+                "spec_hash": hashlib.sha256(sw.text.encode()).hexdigest()[:16], "runs": runs}
+
+
+def run_id(spec: Any, seed: int) -> str:
+    ident = {"algo": spec.algo, "env": spec.env_id, "seed": seed,
+             "agent": config_to_dict(spec.agent), "loop": config_to_dict(spec.loop)}
+    return hashlib.sha256(json.dumps(ident, sort_keys=True).encode()).hexdigest()[:12]
+
+
+def expand(sweep: SweepSpec, out: str | Path, scale: float = 1.0) -> Plan:
+    """Every (configuration, env, grid point) of ``sweep`` as a multi-seed `RunSpec` under
+    ``out``. ``scale`` is recorded (the caller passes a sweep already `scaled`)."""
+    from pglab.training.offpolicy import RunSpec
+
+    out = Path(out)
+    groups = []
+    for c in sweep.configs:
+        for env in sweep.envs:
+            for point in grid_points(c):
+                agent, loop = resolve(sweep, c, point)
+                name = grid_name(point)
+                spec = RunSpec(algo=c.algo, env_id=env, seeds=sweep.seeds,
+                               out=out / c.name / env / name, agent=agent, loop=loop,
+                               preset=c.preset, seed_dirs=True)
+                groups.append(Group(c.name, env, point, name, spec,
+                                    tuple(run_id(spec, s) for s in sweep.seeds)))
+    return Plan(sweep, out, scale, tuple(groups))
+
+
+def write_plan(plan: Plan) -> None:
+    """Claim ``plan.out`` for this plan: write plan.json and sweep.yaml, or check that the
+    ones there describe the same runs (a different spec at the same path is refused)."""
+    path = plan.out / "plan.json"
+    new = plan.to_json()
+    if path.exists():
+        try:
+            old = json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError) as e:
+            raise SpecError(f"{path}: unreadable plan ({e}); move it away or choose another "
+                            f"--out") from None
+        old_ids = {r["id"] for r in old.get("runs", [])}
+        new_ids = {r["id"] for r in new["runs"]}
+        if old_ids != new_ids or old.get("name") != new["name"]:
+            missing, extra = len(old_ids - new_ids), len(new_ids - old_ids)
+            raise SpecError(
+                f"{plan.out} holds another sweep ({old.get('name')!r}, scale "
+                f"{old.get('scale')}): {missing} of its runs are not in this spec and "
+                f"{extra} of this spec's runs are not in it; finished runs are kept — "
+                f"choose another --out, or rerun with the spec and --scale it was made with")
+        return
+    if plan.out.exists() and any(plan.out.iterdir()):
+        raise SpecError(f"{plan.out} exists and is not a sweep directory (no plan.json); "
+                        f"choose an empty or new --out")
+    plan.out.mkdir(parents=True, exist_ok=True)
+    atomic_write(plan.out / "sweep.yaml", plan.sweep.text)
+    atomic_write(path, json.dumps(new, indent=2) + "\n")
+
+
+# Per-seed env steps per second measured on this project's 2-core machine (benchmarks/
+# RESULTS.md), updates included, evaluation excluded; (64, 64) networks. Keys: (family,
+# seeds trained together); the nearest smaller seed count is used for others.
+RATES = {("off-policy", 1): 900.0, ("off-policy", 5): 300.0,
+         ("on-policy", 1): 2500.0, ("on-policy", 5): 1200.0}
+EVAL_STEPS_PER_SECOND = 4000.0
+
+
+def estimate_seconds(plan: Plan, workers: int = 1, multi_seed: bool = True) -> float:
+    """Rough wall time of the plan on this machine: training steps at the measured rates,
+    plus evaluation episodes at their time limits, spread over ``workers`` processes."""
+    from pglab.agents import ALGORITHMS
+    from pglab.envs import make_env
+
+    limits: dict[str, int] = {}
+    total = 0.0
+    for g in plan.groups:
+        fam = ALGORITHMS[g.spec.algo].family
+        n = len(g.spec.seeds) if multi_seed else 1
+        key = max((k for k in RATES if k[0] == fam and k[1] <= n), key=lambda k: k[1])
+        rate = RATES[key]
+        if g.env not in limits:
+            try:
+                env = make_env(g.env)
+                limits[g.env] = int(env.spec.max_episode_steps or 1000)
+                env.close()
+            except ValueError:
+                limits[g.env] = 1000
+        loop = g.spec.loop
+        evals = math.ceil(loop.steps / loop.eval_every) + 1
+        eval_steps = evals * loop.eval_episodes * limits[g.env]
+        seeds = len(g.spec.seeds)
+        train_s = loop.steps * seeds / (rate * n) if multi_seed else loop.steps * seeds / rate
+        total += train_s + eval_steps * seeds / EVAL_STEPS_PER_SECOND
+    return total / max(1, workers)
