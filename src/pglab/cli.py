@@ -155,7 +155,7 @@ def dispatch(argv: list[str]) -> int:
     except ValueError as e:
         if debug:
             raise
-        err.print(f"{prog}: error: {e}", highlight=False, markup=False)
+        err.print(f"{prog}: error: {e}", highlight=False, markup=False, soft_wrap=True)
         err.print("(run with --debug for the traceback)", highlight=False, style="dim")
         return 2
     except KeyboardInterrupt:

@@ -94,6 +94,18 @@ def test_resume_from_a_mid_run_checkpoint_continues_exactly(tmp_path, algo, vect
             np.testing.assert_array_equal(a[k], b[k])
 
 
+def test_a_run_killed_before_its_first_checkpoint_starts_over_without_duplicate_rows(tmp_path):
+    loop = dataclasses.replace(LOOP, steps=256, eval_every=128)
+    s = spec(tmp_path / "run", [0], "ppo", "CartPole-v1", loop=loop)
+    train(s, quiet=True)
+    before = {n: strip(read_csv(tmp_path / "run" / n)) for n in ("eval.csv", "train.csv")}
+    import shutil
+    (tmp_path / "run" / "done.json").unlink()
+    shutil.rmtree(tmp_path / "run" / "checkpoints")  # killed before any checkpoint landed
+    train(s, quiet=True)
+    assert {n: strip(read_csv(tmp_path / "run" / n)) for n in before} == before
+
+
 def test_run_directory_layout_and_rerun_is_a_no_op(tmp_path):
     s = spec(tmp_path / "run", [0], "a2c", "CartPole-v1", n_steps=8,
              loop=dataclasses.replace(LOOP, steps=160, eval_every=80))

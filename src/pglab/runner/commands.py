@@ -80,9 +80,9 @@ def sweep(cfg: Sweep) -> int:
     status = run_plan(plan, cfg.backend, workers=cfg.workers, address=cfg.address,
                       retries=cfg.retries, quiet=cfg.quiet)
     for i, msg in sorted(status.failed.items()):
-        console.print(f"failed: {status.tasks[i].label}: {msg}", highlight=False)
+        console.print(f"failed: {status.tasks[i].label}: {msg}", highlight=False, soft_wrap=True)
     if status.failed:
         return 1
     console.print(f"sweep complete: {plan.n_runs} runs under {plan.out}; "
-                  f"pglab report {plan.out}", highlight=False)
+                  f"pglab report {plan.out}", highlight=False, soft_wrap=True)
     return 0

@@ -143,11 +143,14 @@ def write_plan(plan: Plan) -> None:
 RATES = {("off-policy", 1): 900.0, ("off-policy", 5): 300.0,
          ("on-policy", 1): 2500.0, ("on-policy", 5): 1200.0}
 EVAL_STEPS_PER_SECOND = 4000.0
+# Compiling a group's programs (each configuration and grid point compiles its own).
+COMPILE_SECONDS = {"off-policy": 30.0, "on-policy": 15.0}
 
 
 def estimate_seconds(plan: Plan, workers: int = 1, multi_seed: bool = True) -> float:
     """Rough wall time of the plan on this machine: training steps at the measured rates,
-    plus evaluation episodes at their time limits, spread over ``workers`` processes."""
+    evaluation episodes at their time limits and a compile per group (per run without the
+    multi-seed path), spread over ``workers`` processes."""
     from pglab.agents import ALGORITHMS
     from pglab.envs import make_env
 
@@ -170,5 +173,7 @@ def estimate_seconds(plan: Plan, workers: int = 1, multi_seed: bool = True) -> f
         eval_steps = evals * loop.eval_episodes * limits[g.env]
         seeds = len(g.spec.seeds)
         train_s = loop.steps * seeds / (rate * n) if multi_seed else loop.steps * seeds / rate
-        total += train_s + eval_steps * seeds / EVAL_STEPS_PER_SECOND
+        compiles = 1 if multi_seed else seeds
+        total += train_s + eval_steps * seeds / EVAL_STEPS_PER_SECOND + \
+            compiles * COMPILE_SECONDS[fam]
     return total / max(1, workers)

@@ -306,8 +306,8 @@ def scaled(sweep: SweepSpec, scale: float) -> SweepSpec:
     * evaluation every min(every, ⌈steps'/10⌉) steps (at least 10 evaluations per run),
       with max(2, ⌈√scale · episodes⌉) episodes (evaluation stays a bounded share of a run);
     * the first max(2, ⌈scale · n⌉) seeds (at most n);
-    * each grid list keeps max(1, ⌈scale · len⌉) values at evenly spaced positions, its
-      middle value when only one is kept;
+    * each grid list keeps max(2, ⌈scale · len⌉) values (all, if it has fewer) at evenly
+      spaced positions, its ends included, so every grid still has a sensitivity curve;
     * every configuration and every env is kept.
     """
     if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not \
@@ -320,7 +320,7 @@ def scaled(sweep: SweepSpec, scale: float) -> SweepSpec:
     episodes = min(sweep.eval_episodes, max(2, math.ceil(math.sqrt(scale) * sweep.eval_episodes)))
     n_seeds = min(len(sweep.seeds), max(2, math.ceil(scale * len(sweep.seeds))))
     configs = tuple(ConfigSpec(c.name, c.algo, c.preset, c.settings,
-                               {k: _thin(v, max(1, math.ceil(scale * len(v))))
+                               {k: _thin(v, max(2, math.ceil(scale * len(v))))
                                 for k, v in c.grid.items()}, c.summary)
                     for c in sweep.configs)
     return SweepSpec(sweep.name, sweep.envs, sweep.seeds[:n_seeds], steps, every, episodes,

@@ -446,6 +446,11 @@ def _train_group(spec: RunSpec, members: list[tuple[int, Path]], start: int, env
     states = progs.init(jnp.asarray([lane.seed for lane in lanes], jnp.uint32))
     update_count, elapsed0 = 0, 0.0
     pending_action = None
+    if start == 0:
+        # A run killed before its first checkpoint starts over: drop the rows it wrote.
+        for lane in lanes:
+            lane.eval_log.truncate_after(-1)
+            lane.train_log.truncate_after(-1)
     if start > 0:
         template = progs.typed(_index(states, 0))
         loaded, metas = [], []

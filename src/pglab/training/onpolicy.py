@@ -314,6 +314,11 @@ def _train_group(spec: RunSpec, members: list[tuple[int, Path]], start: int, psp
     if start % batch:
         raise CheckpointError(f"checkpoint step {start} is not a whole number of rollouts of "
                               f"{batch} steps; it was written with another n_steps or n_envs")
+    if start == 0:
+        # A run killed before its first checkpoint starts over: drop the rows it wrote.
+        for lane in lanes:
+            lane.eval_log.truncate_after(-1)
+            lane.train_log.truncate_after(-1)
     if start > 0:
         template = progs.typed(_index(states, 0))
         loaded = []
