@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test benchmark bench-peers benchmark-offpolicy clean
+.PHONY: demo test benchmark bench-peers benchmark-offpolicy benchmark-onpolicy clean
 
 $(BIN)/python:
 	$(shell command -v $(PYTHON) >/dev/null 2>&1 && echo $(PYTHON) || echo python3) -m venv $(VENV)
@@ -37,6 +37,9 @@ bench-peers: $(BENCH)/.installed
 
 benchmark-offpolicy: $(STAMP) $(BENCH)/.installed
 	$(BIN)/python benchmarks/offpolicy_speed.py --torch-threads 0,1
+
+benchmark-onpolicy: $(STAMP) $(BENCH)/.installed
+	$(BIN)/python benchmarks/onpolicy_speed.py --torch-threads 0,1
 
 clean:
 	rm -rf $(VENV) $(BENCH) demo-output .pytest_cache
