@@ -66,6 +66,7 @@ import numpy as np
 from pglab.theory.lqr import (
     ScalarLQR,
     gradient_path,
+    contour_grid,
     lqr_return,
     optimal_gain,
     riccati,
@@ -508,18 +509,9 @@ def plot_nac_vs_reinforce(result: NACComparison, path, exact: bool = True) -> Pa
         for name, kind in (("natural (exact)", "natural"), ("vanilla (exact)", "vanilla")):
             ref[name] = gradient_path(lqr, s["k0"], s["sigma0"], kind,
                                       step_length=s["step_size"], sigma_min=s["sigma_min"])
-    all_k = np.concatenate([r.k for r in runs.values()] + [p.k for p in ref.values()]
-                           + [[k_star]])
-    all_s = np.concatenate([r.sigma for r in runs.values()])
-    lo, hi = lqr.stable_gains()
-    pad = 0.15 * max(np.ptp(all_k), 0.1)
-    k_lo, k_hi = all_k.min() - pad, all_k.max() + pad
-    if math.isfinite(lo):
-        # J → −inf at the edge of the stable gains and would swamp the contours.
-        margin = 0.02 * (hi - lo)
-        k_lo, k_hi = max(k_lo, lo + margin), min(k_hi, hi - margin)
-    kk, ss = np.meshgrid(np.linspace(k_lo, k_hi, 241), np.linspace(0.0, 1.1 * all_s.max(), 201))
-    JJ = np.asarray(lqr_return(lqr, kk, ss))
+    kk, ss, JJ = contour_grid(
+        lqr, np.concatenate([r.k for r in runs.values()] + [p.k for p in ref.values()]
+                            + [[k_star]]), np.concatenate([r.sigma for r in runs.values()]))
 
     fig = Figure(figsize=(12, 4.8), layout="constrained")
     FigureCanvasAgg(fig)
@@ -541,7 +533,7 @@ def plot_nac_vs_reinforce(result: NACComparison, path, exact: bool = True) -> Pa
     ax.plot([k_star], [0.0], "w*", ms=14, mec="k", clip_on=False,
             label=f"$k^*$ = {k_star:.4f}")
     ax.axvline(k_star, color="w", lw=0.8, ls=":")
-    ax.set(xlabel="gain $k$", ylabel=r"exploration std $\sigma$", xlim=(k_lo, k_hi),
+    ax.set(xlabel="gain $k$", ylabel=r"exploration std $\sigma$", xlim=(kk.min(), kk.max()),
            title=r"sampled gradients, policy $\mathcal{N}(u\,|\,kx,\sigma^2)$")
     ax.legend(loc="upper left", fontsize=8, framealpha=0.9)  # the paths leave it empty
     ax2.set(xlabel="iteration", ylabel=r"$J^* - J(k,\sigma)$ (closed form)",

@@ -127,6 +127,13 @@ class OnPolicyConfig:
         """Transitions per rollout and seed."""
         return self.n_steps * self.n_envs
 
+    def check_minibatch(self, name: str) -> None:
+        """A minibatch field must be ≥ 1 and divide the rollout (minibatches are equal)."""
+        check_int(name, getattr(self, name), 1)
+        if self.batch_size % getattr(self, name):
+            raise ValueError(f"{name} ({getattr(self, name)}) must divide n_steps · n_envs = "
+                             f"{self.n_steps} · {self.n_envs} = {self.batch_size}")
+
 
 @dataclass(frozen=True)
 class ActionSpec:

@@ -67,10 +67,7 @@ class PPOConfig(OnPolicyConfig):
         super().__post_init__()
         check_choice("objective", self.objective, ("clip", "kl"))
         check_int("epochs", self.epochs, 1)
-        check_int("minibatch_size", self.minibatch_size, 1)
-        if self.batch_size % self.minibatch_size:
-            raise ValueError(f"minibatch_size ({self.minibatch_size}) must divide n_steps · "
-                             f"n_envs = {self.n_steps} · {self.n_envs} = {self.batch_size}")
+        self.check_minibatch("minibatch_size")
         check_real("lr", self.lr, 0, None, lo_open=True)
         check_real("adam_eps", self.adam_eps, 0, None, lo_open=True)
         check_real("clip_eps", self.clip_eps, 0, 1, lo_open=True, hi_open=True)

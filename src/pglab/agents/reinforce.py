@@ -63,10 +63,7 @@ class ReinforceConfig(OnPolicyConfig):
         check_real("lr", self.lr, 0, None, lo_open=True)
         check_real("value_lr", self.value_lr, 0, None, lo_open=True)
         check_int("value_epochs", self.value_epochs, 1)
-        check_int("value_minibatch_size", self.value_minibatch_size, 1)
-        if self.batch_size % self.value_minibatch_size:
-            raise ValueError(f"value_minibatch_size ({self.value_minibatch_size}) must divide "
-                             f"n_steps · n_envs = {self.batch_size}")
+        self.check_minibatch("value_minibatch_size")
 
 
 def episode_masks(episode_start: jax.Array, done: jax.Array) -> tuple[jax.Array, jax.Array]:

@@ -79,10 +79,7 @@ class TRPOConfig(OnPolicyConfig):
         check_int("max_backtracks", self.max_backtracks, 1)
         check_real("value_lr", self.value_lr, 0, None, lo_open=True)
         check_int("value_epochs", self.value_epochs, 1)
-        check_int("value_minibatch_size", self.value_minibatch_size, 1)
-        if self.batch_size % self.value_minibatch_size:
-            raise ValueError(f"value_minibatch_size ({self.value_minibatch_size}) must divide "
-                             f"n_steps · n_envs = {self.batch_size}")
+        self.check_minibatch("value_minibatch_size")
 
 
 def npg_config() -> TRPOConfig:

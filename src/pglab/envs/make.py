@@ -363,6 +363,20 @@ def _max_episode_steps(env: Any) -> int | None:
     return None
 
 
+def check_flat_observations(env: gymnasium.Env, algo: str) -> None:
+    """Refuse an observation space that is not a 1-D Box, saying what would make one."""
+    obs = env.observation_space
+    if not isinstance(obs, spaces.Box) or len(obs.shape) != 1 or obs.shape[0] < 1:
+        # FlattenObservation handles these (one-hot for the discrete ones), not Graph/Text/...
+        flattenable = isinstance(obs, (spaces.Box, spaces.Dict, spaces.Tuple, spaces.Discrete,
+                                       spaces.MultiDiscrete, spaces.MultiBinary))
+        hint = ("wrap the env in gymnasium.wrappers.FlattenObservation (one-hot for discrete "
+                "parts) to get one" if flattenable else
+                "pglab has no wrapper that flattens this space")
+        raise ValueError(f"{algo} needs a flat vector observation, a 1-D Box; "
+                         f"{_env_name(env)} has {obs}: {hint}.")
+
+
 def continuous_spec(env: gymnasium.Env, algo: str = "this agent") -> EnvSpec:
     """Check env suits a continuous-control agent and return its dimensions and bounds.
 
@@ -379,15 +393,8 @@ def continuous_spec(env: gymnasium.Env, algo: str = "this agent") -> EnvSpec:
             is not a 1-D ``Box`` of floats with finite bounds.
     """
     name = _env_name(env)
+    check_flat_observations(env, algo)
     obs = env.observation_space
-    if not isinstance(obs, spaces.Box) or len(obs.shape) != 1 or obs.shape[0] < 1:
-        # FlattenObservation handles these (one-hot for the discrete ones), not Graph/Text/...
-        flattenable = isinstance(obs, (spaces.Box, spaces.Dict, spaces.Tuple, spaces.Discrete,
-                                       spaces.MultiDiscrete, spaces.MultiBinary))
-        hint = ("wrap the env in gymnasium.wrappers.FlattenObservation to get one"
-                if flattenable else "pglab has no wrapper that flattens this space")
-        raise ValueError(f"{algo} needs a flat vector observation, a 1-D Box; {name} has "
-                         f"{obs}: {hint}.")
     act = env.action_space
     if not isinstance(act, spaces.Box):
         # ValueError, not TypeError: pglab reports every config/space mismatch as ValueError.

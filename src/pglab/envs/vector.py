@@ -23,7 +23,7 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode
 from gymnasium.wrappers import FlattenObservation
 
-from pglab.envs.make import _env_name, make_env
+from pglab.envs.make import _env_name, check_flat_observations, make_env
 
 __all__ = ["PolicySpec", "make_vec_env", "one_hot_observations", "policy_spec", "true_next_obs",
            "VECTORIZATION"]
@@ -51,14 +51,8 @@ def policy_spec(env: gymnasium.Env, algo: str = "this agent") -> PolicySpec:
         ValueError: naming the unsupported space and what to do instead.
     """
     name = _env_name(env)
+    check_flat_observations(env, algo)
     obs = env.observation_space
-    if not isinstance(obs, spaces.Box) or len(obs.shape) != 1 or obs.shape[0] < 1:
-        flattenable = isinstance(obs, (spaces.Box, spaces.Dict, spaces.Tuple, spaces.Discrete,
-                                       spaces.MultiDiscrete, spaces.MultiBinary))
-        hint = ("wrap the env in gymnasium.wrappers.FlattenObservation (one-hot for discrete "
-                "parts) to get one" if flattenable else "pglab has no wrapper for this space")
-        raise ValueError(f"{algo} needs a flat vector observation, a 1-D Box; {name} has "
-                         f"{obs}: {hint}.")
     act = env.action_space
     if isinstance(act, spaces.Discrete):
         if act.start != 0:

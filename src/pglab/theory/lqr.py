@@ -471,6 +471,22 @@ def summary_lines(result: LQRComparison) -> list[str]:
 # Plot
 # --------------------------------------------------------------------------------------
 
+def contour_grid(lqr: ScalarLQR, ks: np.ndarray, sigmas: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(k, σ, J) meshes around the visited gains ``ks`` and stds ``sigmas``, for contours of
+    the return: padded by 15% of the k range, inside the stable gains (J → −inf at their
+    edge and would swamp the contours), σ from 0 to 1.1 × the largest visited."""
+    lo, hi = lqr.stable_gains()
+    pad = 0.15 * max(np.ptp(ks), 0.1)
+    k_lo, k_hi = ks.min() - pad, ks.max() + pad
+    if math.isfinite(lo):
+        margin = 0.02 * (hi - lo)
+        k_lo, k_hi = max(k_lo, lo + margin), min(k_hi, hi - margin)
+    kk, ss = np.meshgrid(np.linspace(k_lo, k_hi, 241),
+                         np.linspace(0.0, 1.1 * sigmas.max(), 201))
+    return kk, ss, np.asarray(lqr_return(lqr, jnp.asarray(kk), jnp.asarray(ss)))
+
+
 def plot_lqr(result_or_paths: LQRComparison | Mapping[str, LQRPath], path,
              lqr: ScalarLQR | None = None) -> Path:
     """Left: the (k, σ) plane with contours of J, the paths and k*; right: J along the steps.
@@ -498,17 +514,8 @@ def plot_lqr(result_or_paths: LQRComparison | Mapping[str, LQRPath], path,
     k_star = float(optimal_gain(lqr))
     J_star = float(-riccati(lqr) * lqr.m0)
 
-    all_k = np.concatenate([p.k for p in paths.values()] + [[k_star]])
-    all_s = np.concatenate([p.sigma for p in paths.values()])
-    lo, hi = lqr.stable_gains()
-    pad = 0.15 * max(np.ptp(all_k), 0.1)
-    k_lo, k_hi = all_k.min() - pad, all_k.max() + pad
-    if math.isfinite(lo):
-        # Stay inside the stable gains: J → −inf at their edge and swamps the contours.
-        margin = 0.02 * (hi - lo)
-        k_lo, k_hi = max(k_lo, lo + margin), min(k_hi, hi - margin)
-    kk, ss = np.meshgrid(np.linspace(k_lo, k_hi, 241), np.linspace(0.0, 1.1 * all_s.max(), 201))
-    JJ = np.asarray(lqr_return(lqr, jnp.asarray(kk), jnp.asarray(ss)))
+    kk, ss, JJ = contour_grid(lqr, np.concatenate([p.k for p in paths.values()] + [[k_star]]),
+                              np.concatenate([p.sigma for p in paths.values()]))
 
     fig = Figure(figsize=(12, 4.8), layout="constrained")
     FigureCanvasAgg(fig)
@@ -529,7 +536,7 @@ def plot_lqr(result_or_paths: LQRComparison | Mapping[str, LQRPath], path,
     ax.plot(first.k[0], first.sigma[0], "ws", ms=7, mec="k", label="start")
     ax.plot([k_star], [0.0], "w*", ms=14, mec="k", clip_on=False, label=f"$k^*$ = {k_star:.4f}")
     ax.axvline(k_star, color="w", lw=0.8, ls=":")
-    ax.set(xlabel="gain $k$", ylabel=r"exploration std $\sigma$", xlim=(k_lo, k_hi),
+    ax.set(xlabel="gain $k$", ylabel=r"exploration std $\sigma$", xlim=(kk.min(), kk.max()),
            title=r"policy $\mathcal{N}(u\,|\,kx,\sigma^2)$: paths in $(k,\sigma)$")
     ax.legend(loc="lower right", fontsize=8, framealpha=0.9)
     ax2.set(xlabel="step", ylabel=r"$J^* - J(k,\sigma)$",
