@@ -76,11 +76,14 @@ import json
 import os
 import platform
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
+
+from peers import DEFAULT_PEER, PEER_HOWTO, cpu_model, int_list, peak_rss_mib, run_worker
+
+RESULT = "ONPOLICY_SPEED_RESULT "
 
 ENV_ID = "HalfCheetah-v5"
 HIDDEN = (64, 64)
@@ -97,29 +100,10 @@ ENTROPY_COEF = 0.0
 MAX_GRAD_NORM = 0.5
 OBS_CLIP = REWARD_CLIP = 10.0
 TARGET = 3.0
-ROOT = Path(__file__).resolve().parent.parent
-DEFAULT_PEER = ROOT / ".venv-bench" / "bin" / "python"
-RESULT = "ONPOLICY_SPEED_RESULT "
-PEER_HOWTO = ("create the peer venv (torch and Stable-Baselines3, kept out of pglab's "
-              "venv):\n    python3.11 -m venv .venv-bench\n"
-              "    .venv-bench/bin/pip install -r benchmarks/requirements-peers.txt\n"
-              "or pass --peer-python PATH, or --skip-peer to measure pglab alone")
 
 
 # ---------------------------------------------------------------------------------------
 # workers: each runs in a fresh subprocess and prints one RESULT line of JSON
-
-
-def peak_rss_mib() -> float:
-    """This process's peak resident set size (VmHWM), in MiB."""
-    try:
-        for line in Path("/proc/self/status").read_text().splitlines():
-            if line.startswith("VmHWM:"):
-                return int(line.split()[1]) / 1024
-    except OSError:
-        pass
-    import resource
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # kB on Linux
 
 
 def check_pglab_config(cfg) -> None:
@@ -268,47 +252,6 @@ def worker_sb3(args) -> dict:
 # the driver: runs the workers, alternating, and prints the table
 
 
-def run_worker(python: str, kind: str, args, **extra) -> dict:
-    cmd = [python, str(Path(__file__).resolve()), "--worker", kind,
-           "--iterations", str(args.iterations)]
-    for k, v in extra.items():
-        cmd += [f"--{k.replace('_', '-')}", str(v)]
-    # A scratch cwd: MuJoCo appends its warnings to ./MUJOCO_LOG.TXT.
-    with tempfile.TemporaryDirectory(prefix="onpolicy_speed_cwd_") as cwd:
-        t0 = time.perf_counter()
-        proc = subprocess.run(cmd, check=False, capture_output=True, text=True, cwd=cwd)
-        wall = time.perf_counter() - t0
-    lines = [ln for ln in proc.stdout.splitlines() if ln.startswith(RESULT)]
-    if proc.returncode != 0 or not lines:
-        sys.stderr.write(proc.stdout[-4000:] + proc.stderr[-4000:])
-        raise SystemExit(f"onpolicy_speed: the {kind} worker failed (exit {proc.returncode}): "
-                         f"{' '.join(cmd)}")
-    res = json.loads(lines[-1][len(RESULT):])
-    res["process_s"] = wall
-    return res
-
-
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown CPU"
-
-
-def int_list(text: str) -> list[int]:
-    try:
-        out = [int(x) for x in text.split(",") if x.strip()]
-    except ValueError:
-        out = []
-    if not out or any(t < 0 for t in out) or len(set(out)) != len(out):
-        raise argparse.ArgumentTypeError(
-            f"expected distinct non-negative integers separated by commas, got {text!r}")
-    return out
-
-
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--iterations", type=int, default=6,
@@ -367,13 +310,14 @@ def main():
     def note(r, what):
         print(f"# repeat {r + 1}/{args.repeats}: {what}", file=sys.stderr, flush=True)
 
+    options = ["--iterations", str(args.iterations)]  # forwarded to every worker
     for r in range(args.repeats):  # alternate, so machine noise hits every case alike
         for n in args.envs:
             note(r, f"pglab, {n} env{'s' * (n != 1)}")
-            results[f"pglab:{n}"].append(run_worker(pglab_python, "pglab", args, n_envs=n))
+            results[f"pglab:{n}"].append(run_worker(__file__, RESULT, pglab_python, "pglab", options, n_envs=n))
             for t, key in zip(args.torch_threads, sb3_keys(n)):
                 note(r, f"SB3, {n} env{'s' * (n != 1)}, --torch-threads {t}")
-                results[key].append(run_worker(args.peer_python, "sb3", args, n_envs=n,
+                results[key].append(run_worker(__file__, RESULT, args.peer_python, "sb3", options, n_envs=n,
                                                torch_threads=t))
     total_s = time.perf_counter() - t_all
     load1 = os.getloadavg()[0]
