@@ -8,10 +8,8 @@ import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import gymnasium
-import jax
 import numpy as np
 import pytest
 

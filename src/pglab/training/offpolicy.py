@@ -48,21 +48,12 @@ __all__ = ["LoopConfig", "RunSpec", "TrainingDiverged", "train", "run_dirs", "ev
 
 
 @dataclass(frozen=True)
-class LoopConfig:
-    """Settings of the off-policy loop. Defaults: the TD3-ALD paper's protocol (evaluate
-    every 10 000 steps over 10 episodes) and the TD3 paper's loop (10 000 random warm-up
-    steps as for HalfCheetah/Ant, 1e6 replay, one update per env step)."""
+class RunProtocol:
+    """What every training loop shares: the budget, the evaluation protocol (the TD3-ALD
+    paper's: every 10 000 steps over 10 episodes) and checkpointing."""
 
     steps: int = 1_000_000
     """Env steps per seed."""
-    learning_starts: int = 10_000
-    """Uniformly random actions and no updates for this many steps (TD3: 10k; 1k on small tasks)."""
-    buffer_size: int = 1_000_000
-    """Replay capacity in transitions."""
-    train_freq: int = 1
-    """Env steps between update phases."""
-    gradient_steps: int = 1
-    """Updates per update phase."""
     eval_every: int = 10_000
     """Env steps between evaluations (TD3-ALD paper: 10 000)."""
     eval_episodes: int = 10
@@ -73,31 +64,50 @@ class LoopConfig:
     """Env steps between checkpoints; 0 means at every evaluation."""
     keep_checkpoints: int = 2
     """Newest checkpoints kept per run directory."""
-    log_every: int = 1_000
-    """Env steps between train.csv rows."""
-    normalize_obs: bool = False
-    """Running observation normalisation (gymnasium NormalizeObservation)."""
     max_episode_steps: int | None = None
     """Override the env's time limit."""
 
     def __post_init__(self):
         check_int("steps", self.steps, 1)
-        check_int("learning_starts", self.learning_starts, 0)
-        check_int("buffer_size", self.buffer_size, 1)
-        check_int("train_freq", self.train_freq, 1)
-        check_int("gradient_steps", self.gradient_steps, 1)
         check_int("eval_every", self.eval_every, 1)
         check_int("eval_episodes", self.eval_episodes, 1)
         check_int("eval_seed_offset", self.eval_seed_offset, 0)
         check_int("checkpoint_every", self.checkpoint_every, 0)
         check_int("keep_checkpoints", self.keep_checkpoints, 1)
-        check_int("log_every", self.log_every, 1)
         if self.max_episode_steps is not None:
             check_int("max_episode_steps", self.max_episode_steps, 1)
 
     @property
     def checkpoint_interval(self) -> int:
         return self.checkpoint_every or self.eval_every
+
+
+@dataclass(frozen=True)
+class LoopConfig(RunProtocol):
+    """Settings of the off-policy loop. Defaults: the TD3-ALD paper's evaluation protocol and
+    the TD3 paper's loop (10 000 random warm-up steps as for HalfCheetah/Ant, 1e6 replay, one
+    update per env step)."""
+
+    learning_starts: int = 10_000
+    """Uniformly random actions and no updates for this many steps (TD3: 10k; 1k on small tasks)."""
+    buffer_size: int = 1_000_000
+    """Replay capacity in transitions."""
+    train_freq: int = 1
+    """Env steps between update phases."""
+    gradient_steps: int = 1
+    """Updates per update phase."""
+    log_every: int = 1_000
+    """Env steps between train.csv rows."""
+    normalize_obs: bool = False
+    """Running observation normalisation (gymnasium NormalizeObservation)."""
+
+    def __post_init__(self):
+        super().__post_init__()
+        check_int("learning_starts", self.learning_starts, 0)
+        check_int("buffer_size", self.buffer_size, 1)
+        check_int("train_freq", self.train_freq, 1)
+        check_int("gradient_steps", self.gradient_steps, 1)
+        check_int("log_every", self.log_every, 1)
 
 
 @dataclass(frozen=True)

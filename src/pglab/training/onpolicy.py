@@ -35,7 +35,7 @@ from gymnasium.wrappers import FlattenObservation
 
 from pglab.agents import ALGORITHMS
 from pglab.agents.onpolicy import ActionSpec
-from pglab.config import check_choice, check_int
+from pglab.config import check_choice
 from pglab.data import ObsNormalizer, RewardScaler
 from pglab.envs import make_env, make_vec_env, policy_spec, true_next_obs
 from pglab.envs.vector import VECTORIZATION, one_hot_observations
@@ -45,7 +45,7 @@ from pglab.runtime import pinned
 from pglab.training.checkpoint import (CheckpointError, latest_checkpoint, load_pytree,
                                        prune_checkpoints, save_pytree, write_checkpoint)
 from pglab.training.evaluation import evaluate
-from pglab.training.offpolicy import (RunSpec, TrainingDiverged, _index, _ready_lanes, _stack,
+from pglab.training.offpolicy import (RunProtocol, RunSpec, TrainingDiverged, _index, _ready_lanes, _stack,
                                       _tensorboard_writers, key_codec, run_dirs)
 from pglab.training.rundir import (EVAL_COLUMNS, ONPOLICY_TRAIN_COLUMNS, CSVLog, read_json,
                                    write_done)
@@ -54,41 +54,16 @@ __all__ = ["OnPolicyLoopConfig", "train", "programs"]
 
 
 @dataclass(frozen=True)
-class OnPolicyLoopConfig:
-    """Settings of the on-policy loop (rollout sizes are the agent's: n_envs, n_steps).
-    Evaluation defaults follow the TD3-ALD paper's protocol, as for the off-policy loop."""
+class OnPolicyLoopConfig(RunProtocol):
+    """Settings of the on-policy loop (rollout sizes are the agent's: n_envs, n_steps); the
+    budget is rounded up to whole rollouts and evaluations happen at rollout boundaries."""
 
-    steps: int = 1_000_000
-    """Env steps per seed (rounded up to whole rollouts)."""
-    eval_every: int = 10_000
-    """Env steps between evaluations (at the next rollout boundary)."""
-    eval_episodes: int = 10
-    """Episodes per evaluation."""
-    eval_seed_offset: int = 100
-    """Evaluation episodes are seeded with seed + this."""
-    checkpoint_every: int = 0
-    """Env steps between checkpoints; 0 means at every evaluation."""
-    keep_checkpoints: int = 2
-    """Newest checkpoints kept per run directory."""
-    max_episode_steps: int | None = None
-    """Override the env's time limit."""
     vectorization: str = "sync"
     """sync (one process, exact resume) or async (a subprocess per sub-env)."""
 
     def __post_init__(self):
-        check_int("steps", self.steps, 1)
-        check_int("eval_every", self.eval_every, 1)
-        check_int("eval_episodes", self.eval_episodes, 1)
-        check_int("eval_seed_offset", self.eval_seed_offset, 0)
-        check_int("checkpoint_every", self.checkpoint_every, 0)
-        check_int("keep_checkpoints", self.keep_checkpoints, 1)
-        if self.max_episode_steps is not None:
-            check_int("max_episode_steps", self.max_episode_steps, 1)
+        super().__post_init__()
         check_choice("vectorization", self.vectorization, VECTORIZATION)
-
-    @property
-    def checkpoint_interval(self) -> int:
-        return self.checkpoint_every or self.eval_every
 
 
 # ---------------------------------------------------------------------------------------
