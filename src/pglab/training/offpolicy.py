@@ -23,7 +23,7 @@ import time
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -433,16 +433,26 @@ def _train(spec: RunSpec, quiet: bool) -> list[dict]:
     probe = make_env(spec.env_id, spec.seeds[0])
     env_spec = continuous_spec(probe, spec.algo.upper())
     probe.close()
+    return train_pending(spec, dirs, lambda members, start: _train_group(
+        spec, members, start, env_spec, quiet))
+
+
+def train_pending(spec: RunSpec, dirs: list[Path],
+                  train_group: Callable[[list[tuple[int, Path]], int], list[dict]]
+                  ) -> list[dict]:
+    """Claim every seed's run directory, skip the finished ones, and train the rest with
+    ``train_group(members, start)``: seeds resumed from the same checkpoint step train
+    together (one vmapped group), different steps as separate groups. Returns one summary
+    per seed, in seed order."""
     status = _ready_lanes(spec, dirs)
     summaries = {seed: read_json(d / "done.json") for seed, d, s in status if s == "done"}
-    pending = [(seed, d) for seed, d, s in status if s != "done"]
-    # Lanes resumed from different steps train as separate groups.
     groups: dict[int, list[tuple[int, Path]]] = collections.defaultdict(list)
-    for seed, d in pending:
-        latest = latest_checkpoint(d / "checkpoints")
-        groups[latest[0] if latest else 0].append((seed, d))
+    for seed, d, s in status:
+        if s != "done":
+            latest = latest_checkpoint(d / "checkpoints")
+            groups[latest[0] if latest else 0].append((seed, d))
     for start in sorted(groups):
-        for summary in _train_group(spec, groups[start], start, env_spec, quiet):
+        for summary in train_group(groups[start], start):
             summaries[summary["seed"]] = summary
     return [summaries[s] for s in spec.seeds]
 

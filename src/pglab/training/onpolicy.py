@@ -42,13 +42,13 @@ from pglab.envs.vector import VECTORIZATION, one_hot_observations
 from pglab.io import atomic_write
 from pglab.progress import training_progress
 from pglab.runtime import pinned
-from pglab.training.checkpoint import (CheckpointError, latest_checkpoint, load_pytree,
+from pglab.training.checkpoint import (CheckpointError, load_pytree,
                                        prune_checkpoints, save_pytree, write_checkpoint)
 from pglab.training.evaluation import evaluate
-from pglab.training.offpolicy import (RunProtocol, RunSpec, TrainingDiverged, _index, _ready_lanes, _stack,
-                                      _tensorboard_writers, key_codec, run_dirs)
-from pglab.training.rundir import (EVAL_COLUMNS, ONPOLICY_TRAIN_COLUMNS, CSVLog, read_json,
-                                   write_done)
+from pglab.training.offpolicy import (RunProtocol, RunSpec, TrainingDiverged, _index, _stack,
+                                      _tensorboard_writers, key_codec, run_dirs,
+                                      train_pending)
+from pglab.training.rundir import (EVAL_COLUMNS, ONPOLICY_TRAIN_COLUMNS, CSVLog, write_done)
 
 __all__ = ["OnPolicyLoopConfig", "train", "programs"]
 
@@ -264,17 +264,8 @@ def _train(spec: RunSpec, quiet: bool) -> list[dict]:
     one_hot = one_hot_observations(probe)
     pspec = policy_spec(FlattenObservation(probe) if one_hot else probe, spec.algo.upper())
     probe.close()
-    status = _ready_lanes(spec, dirs)
-    summaries = {seed: read_json(d / "done.json") for seed, d, s in status if s == "done"}
-    pending = [(seed, d) for seed, d, s in status if s != "done"]
-    groups: dict[int, list[tuple[int, Path]]] = collections.defaultdict(list)
-    for seed, d in pending:
-        latest = latest_checkpoint(d / "checkpoints")
-        groups[latest[0] if latest else 0].append((seed, d))
-    for start in sorted(groups):
-        for summary in _train_group(spec, groups[start], start, pspec, one_hot, quiet):
-            summaries[summary["seed"]] = summary
-    return [summaries[s] for s in spec.seeds]
+    return train_pending(spec, dirs, lambda members, start: _train_group(
+        spec, members, start, pspec, one_hot, quiet))
 
 
 def _train_group(spec: RunSpec, members: list[tuple[int, Path]], start: int, pspec,
