@@ -1,6 +1,7 @@
 """The off-policy loop: multi-seed = single-seed, exact resume, run directories, bad input."""
 
 import csv
+import dataclasses
 import json
 import os
 import signal
@@ -41,7 +42,7 @@ def read_csv(path):
 def final_params(run_dir, s):
     progs = programs(s.algo, s.agent, 3, 1)
     template = progs.typed(jax.tree_util.tree_map(lambda x: x[0],
-                                                  progs.init(np.zeros(1, np.uint32))))
+                                                  progs.init_states([0])))
     step, ckpt = latest_checkpoint(Path(run_dir) / "checkpoints")
     state, _ = load_pytree(template, ckpt / "agent.npz")
     return step, state
@@ -162,7 +163,7 @@ def test_foreign_or_damaged_checkpoint_is_a_clear_error(capsys, tmp_path):
     other = spec(tmp_path / "unused", [0], actor_hidden=(8,))
     progs = programs(other.algo, other.agent, 3, 1)
     save_pytree(progs.typed(jax.tree_util.tree_map(lambda x: x[0],
-                                                   progs.init(np.zeros(1, np.uint32)))),
+                                                   progs.init_states([0]))),
                 ckpt / "agent.npz")
     code, err = _cli(capsys, *args, "--out", str(tmp_path / "a"))
     assert code == 2 and "different state structure" in " ".join(err.split())
@@ -222,3 +223,47 @@ def test_sigkill_then_rerun_equals_an_uninterrupted_run(tmp_path):
         assert strip(read_csv(tmp_path / "ref" / name)) == strip(read_csv(tmp_path / "run" / name))
     assert json.loads((tmp_path / "run" / "done.json").read_text())["step"] == 1500
     assert list(read_csv(tmp_path / "run" / "eval.csv")[0]) == list(EVAL_COLUMNS)
+
+
+def test_grid_points_share_programs_and_train_as_one_batch(tmp_path):
+    """Configs differing only in traced fields (β, σ₀, δ) share compiled programs, and two
+    such grid points trained as one vmapped batch each equal the point trained alone."""
+    from pglab.training.offpolicy import train_batch
+
+    kw = dict(exploration="param")
+    a = spec(tmp_path / "joint" / "a", [5], "td3-ald", loop=SHORT, beta=1e-3,
+             exploration_sigma=0.1, param_noise_target=0.1, **kw)
+    b = spec(tmp_path / "joint" / "b", [5], "td3-ald", loop=SHORT, beta=1e-5,
+             exploration_sigma=0.3, param_noise_target=0.3, **kw)
+    assert programs(a.algo, a.agent, 3, 1) is programs(b.algo, b.agent, 3, 1)
+    sa, sb = train_batch([a, b], quiet=True)
+    assert sa[0]["seed"] == sb[0]["seed"] == 5
+    alone = dataclasses.replace(b, out=tmp_path / "alone")
+    train(alone, quiet=True)
+    rj = [float(r["return_mean"]) for r in read_csv(b.out / "eval.csv")]
+    ra = [float(r["return_mean"]) for r in read_csv(alone.out / "eval.csv")]
+    assert rj[0] == ra[0]
+    np.testing.assert_allclose(rj, ra, rtol=1e-2)
+    _, pj = final_params(b.out, b)
+    _, pa = final_params(alone.out, alone)
+    np.testing.assert_allclose(pj.hyper.beta, 1e-5, rtol=1e-6)
+    np.testing.assert_allclose(pj.hyper.param_noise_target, 0.3, rtol=1e-6)
+    for x, y in zip(jax.tree_util.tree_leaves(pj.actor), jax.tree_util.tree_leaves(pa.actor)):
+        np.testing.assert_allclose(x, y, rtol=1e-2, atol=1e-3)
+    # each lane's parameter noise followed its own δ: the adapted σ differs between a and b
+    sig = [read_csv(s.out / "train.csv")[-1]["param_noise_stddev"] for s in (a, b)]
+    assert sig[0] != sig[1]
+    # specs that would need other programs are refused as a batch
+    with pytest.raises(ValueError, match="differ only in traced"):
+        train_batch([a, spec(tmp_path / "c", [5], "td3-ald", loop=SHORT, tau=0.01, **kw)])
+
+
+def test_a_lane_s_action_noise_uses_its_own_sigma(tmp_path):
+    from pglab.training.offpolicy import Lane
+
+    s = spec(tmp_path / "r", [0], exploration="gaussian", exploration_sigma=0.37)
+    agent = programs(s.algo, s.agent, 3, 1).agent
+    assert agent.config.exploration_sigma != 0.37  # the shared config is reset
+    (tmp_path / "r").mkdir()
+    lane = Lane(s, 0, tmp_path / "r", agent)
+    np.testing.assert_allclose(lane.noise.sigma, 0.37)

@@ -15,7 +15,7 @@ from pglab.agents.a2c import A2CConfig, make_a2c
 from pglab.agents.ppo import PPOConfig, make_ppo, ppo_kl_config
 from pglab.agents.reinforce import ReinforceConfig, make_reinforce
 from pglab.agents.trpo import TRPOConfig, make_trpo, npg_config
-from pglab.agents.td3 import TD3Config, ddpg_config, make_td3, td3_ald_config
+from pglab.agents.td3 import TRACED_FIELDS, TD3Config, ddpg_config, make_td3, td3_ald_config
 
 
 class Algorithm(NamedTuple):
@@ -27,13 +27,18 @@ class Algorithm(NamedTuple):
     family: str = "off-policy"
     """off-policy (replay, `pglab.training.offpolicy`) or on-policy (rollouts,
     `pglab.training.onpolicy`)."""
+    traced: tuple[str, ...] = ()
+    """Config fields the agent reads from its state (`Agent.hyper`) rather than compiling
+    in: configs that differ only in them share compiled programs, and may share a batch."""
 
 
 ALGORITHMS: dict[str, Algorithm] = {
-    "ddpg": Algorithm(ddpg_config, make_td3, "DDPG as re-implemented in the TD3 paper"),
-    "td3": Algorithm(TD3Config, make_td3, "TD3 (Fujimoto et al. 2018)"),
+    "ddpg": Algorithm(ddpg_config, make_td3, "DDPG as re-implemented in the TD3 paper",
+                      traced=TRACED_FIELDS),
+    "td3": Algorithm(TD3Config, make_td3, "TD3 (Fujimoto et al. 2018)", traced=TRACED_FIELDS),
     "td3-ald": Algorithm(td3_ald_config, make_td3,
-                         "TD3 with the annealed preconditioned Langevin actor"),
+                         "TD3 with the annealed preconditioned Langevin actor",
+                         traced=TRACED_FIELDS),
     "sac": Algorithm(SACConfig, make_sac, "SAC with learned temperature (Haarnoja et al. 2018b)"),
     "reinforce": Algorithm(ReinforceConfig, make_reinforce,
                            "REINFORCE with reward-to-go and a learned baseline (Williams 1992)",

@@ -24,19 +24,23 @@ class Agent(NamedTuple):
 
     Attributes:
         config: the agent's frozen config.
-        init: key -> state.
+        init: (key, hyper=None) -> state; ``hyper`` holds the traced hyperparameters
+            (default: the config's).
         act: (state, obs [o]) -> action [a]; deterministic, used in evaluation.
         explore: (state, obs [o]) -> (state, action [a]); the collection action before any
             host-side action noise (SAC samples, TD3 uses its actor or its perturbed copy).
         update: (state, batch, update_actor: static bool) -> (state, metrics).
         on_episode_start: (state, done: bool[]) -> state; re-perturbs parameter noise.
         adapt_exploration: (state, obs [B, o]) -> (state, metrics); parameter-noise scale.
-        action_noise: seed -> host noise object with sample()/reset()/state_dict(), or None.
+        action_noise: (seed, lane config=None) -> host noise object with
+            sample()/reset()/state_dict(), or None.
         policy_delay: update_actor is True on every `policy_delay`-th update.
         uses_param_noise: whether `on_episode_start` / `adapt_exploration` do anything.
         adapt_every: env steps between parameter-noise adaptations.
         networks: name -> `FlatModule` (the state holds flat parameter vectors).
         exploration_metrics: state -> metrics of the exploration state (parameter noise).
+        hyper: config -> the pytree of traced hyperparameters ``init`` accepts (the
+            fields `pglab.agents.Algorithm.traced` names).
     """
 
     config: Any
@@ -52,6 +56,7 @@ class Agent(NamedTuple):
     adapt_every: int = 50
     networks: dict = {}
     exploration_metrics: Callable = lambda state: {}
+    hyper: Callable = lambda cfg: ()
 
 
 def polyak(target: Any, online: Any, tau: float) -> Any:

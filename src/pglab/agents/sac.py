@@ -92,7 +92,8 @@ def make_sac(cfg: SACConfig, obs_dim: int, act_dim: int) -> Agent:
     alpha_tx = optax.adam(cfg.alpha_lr)  # one scalar: nothing to ravel
     target_entropy = -float(act_dim) if cfg.target_entropy is None else cfg.target_entropy
 
-    def init(key: jax.Array) -> SACState:
+    def init(key: jax.Array, hyper: tuple = ()) -> SACState:
+        del hyper  # SAC traces no hyperparameters
         k_actor, k_critic, key = jax.random.split(key, 3)
         actor = actor_net.init(k_actor, obs0)
         critic = critic_net.init(k_critic, obs0, act0)
@@ -150,8 +151,8 @@ def make_sac(cfg: SACConfig, obs_dim: int, act_dim: int) -> Agent:
         return SACState(actor, critic, polyak(state.target_critic, critic, cfg.tau), log_alpha,
                         actor_opt, critic_opt, alpha_opt, key), metrics
 
-    def action_noise(seed: int):
-        del seed
+    def action_noise(seed: int, lane_cfg: SACConfig | None = None):
+        del seed, lane_cfg
         return None
 
     return Agent(cfg, init, act, explore, update, no_op_episode_start, no_op_adapt,

@@ -151,6 +151,27 @@ class ParamNoise(NamedTuple):
     distance: jax.Array     # action distance measured at the last adaptation
 
 
+class TD3Hyper(NamedTuple):
+    """The hyperparameters the TD3-ALD study grids over, held in the state as traced leaves.
+
+    Configs that differ only in these share one compiled program (`pglab.training.offpolicy`
+    keys its cache on the config with them reset), so a sweep compiles once per
+    configuration and env rather than once per grid point, and grid points can be vmapped
+    like seeds.
+    """
+
+    beta: jax.Array                 # Langevin temperature β at t = 1
+    exploration_sigma: jax.Array    # σ₀ of parameter noise (action noise lives on the host)
+    param_noise_target: jax.Array   # δ of the parameter-noise adaptation
+
+
+TRACED_FIELDS = TD3Hyper._fields
+
+
+def td3_hyper(cfg: TD3Config) -> TD3Hyper:
+    return TD3Hyper(f32(cfg.beta), f32(cfg.exploration_sigma), f32(cfg.param_noise_target))
+
+
 class TD3State(NamedTuple):
     """Networks are flat parameter vectors (see `pglab.networks.FlatModule`)."""
 
@@ -162,6 +183,7 @@ class TD3State(NamedTuple):
     critic_opt: Any
     key: jax.Array
     param_noise: ParamNoise | tuple  # () unless exploration == "param"
+    hyper: TD3Hyper
 
 
 def make_td3(cfg: TD3Config, obs_dim: int, act_dim: int) -> Agent:
@@ -171,21 +193,26 @@ def make_td3(cfg: TD3Config, obs_dim: int, act_dim: int) -> Agent:
                                                cfg.layer_norm), obs0)
     critic_net = flat_module(EnsembleCritic(cfg.critic_hidden, cfg.activation, cfg.n_critics),
                              obs0, act0)
+    # β enters eq. (12) only through g̃ = g / β_t, so the Langevin transformation runs at
+    # β = 1 on g / β: the same update, with β a traced leaf of the state (see TD3Hyper).
+    langevin = cfg.actor_optimizer == "langevin"
     actor_tx = actor_optimizer(cfg.actor_optimizer, cfg.actor_lr, rms_decay=cfg.rms_decay,
-                               rms_eps=cfg.rms_eps, beta=cfg.beta, anneal_r=cfg.anneal_r)
+                               rms_eps=cfg.rms_eps, beta=1.0, anneal_r=cfg.anneal_r)
     critic_tx = optax.adam(cfg.critic_lr)
     uses_param_noise = cfg.exploration == "param"
 
-    def init(key: jax.Array) -> TD3State:
+    def init(key: jax.Array, hyper: TD3Hyper | None = None) -> TD3State:
+        """A fresh state; ``hyper`` (default: the config's values) may be traced."""
+        hyper = td3_hyper(cfg) if hyper is None else TD3Hyper(*map(f32, hyper))
         k_actor, k_critic, k_opt, k_noise, key = jax.random.split(key, 5)
         actor = actor_net.init(k_actor, obs0)
         critic = critic_net.init(k_critic, obs0, act0)
         noise: ParamNoise | tuple = ()
         if uses_param_noise:
-            noise = ParamNoise(f32(cfg.exploration_sigma),
-                               perturb(actor, k_noise, f32(cfg.exploration_sigma)), f32(0.0))
+            sigma0 = hyper.exploration_sigma
+            noise = ParamNoise(sigma0, perturb(actor, k_noise, sigma0), f32(0.0))
         return TD3State(actor, critic, actor, critic, with_key(actor_tx.init(actor), k_opt),
-                        critic_tx.init(critic), key, noise)
+                        critic_tx.init(critic), key, noise, hyper)
 
     def act(state: TD3State, obs: jax.Array) -> jax.Array:
         return actor_net.apply(state.actor, obs)
@@ -220,11 +247,14 @@ def make_td3(cfg: TD3Config, obs_dim: int, act_dim: int) -> Agent:
         if not update_actor:
             return state, metrics
         loss, grads = jax.value_and_grad(actor_loss)(state.actor, critic, batch["obs"])
+        if langevin:
+            grads = jax.tree_util.tree_map(lambda g: g / state.hyper.beta.astype(g.dtype),
+                                           grads)
         updates, actor_opt = actor_tx.update(grads, state.actor_opt, state.actor)
         actor = optax.apply_updates(state.actor, updates)
         metrics = {**metrics, "actor_loss": loss}
-        if cfg.actor_optimizer == "langevin":
-            metrics["beta_t"] = cfg.beta * jnp.maximum(actor_opt.count, 1).astype(
+        if langevin:
+            metrics["beta_t"] = state.hyper.beta * jnp.maximum(actor_opt.count, 1).astype(
                 jnp.float32) ** (-cfg.anneal_r)
         return state._replace(
             actor=actor, actor_opt=actor_opt,
@@ -248,7 +278,7 @@ def make_td3(cfg: TD3Config, obs_dim: int, act_dim: int) -> Agent:
         probe = perturb(state.actor, sub, sigma)
         distance = action_distance(actor_net.apply(state.actor, obs),
                                    actor_net.apply(probe, obs))
-        sigma = adapted_stddev(sigma, distance, cfg.param_noise_target,
+        sigma = adapted_stddev(sigma, distance, state.hyper.param_noise_target,
                                cfg.param_noise_coefficient).astype(jnp.float32)
         state = state._replace(key=key, param_noise=state.param_noise._replace(
             stddev=sigma, distance=distance.astype(jnp.float32)))
@@ -258,12 +288,15 @@ def make_td3(cfg: TD3Config, obs_dim: int, act_dim: int) -> Agent:
         return {"param_noise_stddev": state.param_noise.stddev,
                 "param_noise_distance": state.param_noise.distance}
 
-    def action_noise(seed: int):
+    def action_noise(seed: int, lane_cfg: TD3Config | None = None):
+        # Host-side noise: a lane's own σ (its config may differ from the shared one in
+        # the traced fields).
+        sigma = (lane_cfg or cfg).exploration_sigma
         if cfg.exploration == "gaussian":
-            return GaussianActionNoise(act_dim, cfg.exploration_sigma, seed=seed)
+            return GaussianActionNoise(act_dim, sigma, seed=seed)
         if cfg.exploration == "ou":
-            return OrnsteinUhlenbeckNoise(act_dim, theta=cfg.ou_theta,
-                                          sigma=cfg.exploration_sigma, dt=cfg.ou_dt, seed=seed)
+            return OrnsteinUhlenbeckNoise(act_dim, theta=cfg.ou_theta, sigma=sigma,
+                                          dt=cfg.ou_dt, seed=seed)
         return None
 
     return Agent(cfg, init, act, explore, update,
@@ -273,4 +306,5 @@ def make_td3(cfg: TD3Config, obs_dim: int, act_dim: int) -> Agent:
                  uses_param_noise=uses_param_noise,
                  adapt_every=cfg.param_noise_adapt_every,
                  networks={"actor": actor_net, "critic": critic_net},
-                 exploration_metrics=exploration_metrics if uses_param_noise else no_metrics)
+                 exploration_metrics=exploration_metrics if uses_param_noise else no_metrics,
+                 hyper=td3_hyper)

@@ -1,7 +1,9 @@
 """Running a plan: in this process, on a pool of worker processes, or on a Ray cluster.
 
-* ``local``: the groups one after another in this process; the seeds of a group (one
-  configuration × env × grid point) train together through the multi-seed path.
+* ``local``: in this process, batch after batch; a batch is the seeds of several grid
+  points of one configuration × env (at most ``max_lanes`` lanes), trained together as one
+  vmapped program (`pglab.training.train_batch`): the grid's hyperparameters are traced, so
+  one compile serves the whole grid.
 * ``process``: one run (one seed) per task on a pool of ``workers`` processes, each pinned
   to its own CPU. A worker that dies (SIGKILL, out of memory) breaks the pool; the pool is
   rebuilt and the unfinished runs are resubmitted, up to ``retries`` times each.
@@ -35,29 +37,45 @@ BACKENDS = ("local", "process", "ray")
 
 @dataclasses.dataclass(frozen=True)
 class Task:
-    """A unit of work: a RunSpec (one or several seeds) and its run directories."""
+    """A unit of work: RunSpecs trained as one batch (see `pglab.training.train_batch`) and
+    their run directories."""
 
-    spec: Any
+    specs: tuple[Any, ...]
     run_dirs: tuple[Path, ...]
     steps: int
 
     @property
     def label(self) -> str:
-        s = self.spec
-        return f"{s.out.parent.parent.name}/{s.env_id}/{s.out.name} seeds " \
+        s = self.specs[0]
+        points = s.out.name if len(self.specs) == 1 else f"{len(self.specs)} grid points"
+        return f"{s.out.parent.parent.name}/{s.env_id}/{points} seeds " \
                f"{','.join(map(str, s.seeds))}"
 
 
-def tasks_of(plan: Plan, per_seed: bool) -> list[Task]:
+def tasks_of(plan: Plan, per_seed: bool, max_lanes: int = 1) -> list[Task]:
+    """The plan's work units: one per seed (``per_seed``), or batches of grid points of one
+    configuration and env that share compiled programs, up to ``max_lanes`` lanes (seeds ×
+    grid points) each; a group with more seeds than that is a batch of its own."""
+    from pglab.training.offpolicy import batch_key
+
     out = []
-    for g in plan.groups:
-        if per_seed:
+    if per_seed:
+        for g in plan.groups:
             for seed in g.spec.seeds:
                 spec = dataclasses.replace(g.spec, seeds=(seed,))
-                out.append(Task(spec, (g.spec.out / f"seed={seed}",), g.spec.loop.steps))
-        else:
-            out.append(Task(g.spec, tuple(g.run_dirs), g.spec.loop.steps))
-    return out
+                out.append(Task((spec,), (g.spec.out / f"seed={seed}",), g.spec.loop.steps))
+        return out
+    batches: dict[tuple, list] = {}
+    for g in plan.groups:
+        key = (g.config, g.env, batch_key(g.spec))
+        open_batch = batches.get(key)
+        lanes = len(g.spec.seeds)
+        if open_batch is None or sum(len(x.spec.seeds) for x in open_batch) + lanes > max_lanes:
+            open_batch = batches[key] = []
+            out.append(open_batch)
+        open_batch.append(g)
+    return [Task(tuple(g.spec for g in b), tuple(d for g in b for d in g.run_dirs),
+                 b[0].spec.loop.steps) for b in out]
 
 
 # ---------------------------------------------------------------------------------------
@@ -101,7 +119,8 @@ class SweepStatus:
         runs = [(i, d) for i, t in enumerate(self.tasks) for d in t.run_dirs]
         done = sum((d / "done.json").exists() for _, d in runs)
         running = sum(1 for i, d in runs if i in self.running and not (d / "done.json").exists())
-        failed = sum(1 for i, d in runs if i in self.failed)
+        # A failed batch may have finished some of its grid points (see _run_local).
+        failed = sum(1 for i, d in runs if i in self.failed and not (d / "done.json").exists())
         return {"done": done, "running": running, "failed": failed,
                 "left": len(runs) - done - running - failed}
 
@@ -158,12 +177,26 @@ def _run_task(spec: Any) -> list[dict]:
 
 
 def _run_local(tasks: list[Task], status: SweepStatus, **_: Any) -> None:
+    from pglab.training import train_batch
+
     for i, task in enumerate(tasks):
         status.running.add(i)
         try:
-            _run_task(task.spec)
+            train_batch(task.specs, quiet=True)
         except ValueError as e:  # a diverged or refused run: the others go on
-            status.failed[i] = str(e)
+            if len(task.specs) == 1:
+                status.failed[i] = str(e)
+            else:
+                # One diverging grid point stops its whole batch: go on point by point from
+                # the checkpoints, so only the points that fail alone are failures.
+                errors = []
+                for spec in task.specs:
+                    try:
+                        _run_task(spec)
+                    except ValueError as e1:
+                        errors.append(str(e1))
+                if errors:
+                    status.failed[i] = "; ".join(errors)
         finally:
             status.running.discard(i)
 
@@ -181,7 +214,7 @@ def _run_process(tasks: list[Task], status: SweepStatus, workers: int = 2,
                  retries: int = 3, **_: Any) -> None:
     ctx = multiprocessing.get_context("spawn")  # fork + JAX threads can deadlock
     # The workers pin themselves; the runs must not re-pin (RunSpec.cpu=None).
-    pending = {i: dataclasses.replace(t.spec, cpu=None) for i, t in enumerate(tasks)}
+    pending = {i: dataclasses.replace(t.specs[0], cpu=None) for i, t in enumerate(tasks)}
     attempts = {i: 0 for i in pending}
     while pending:
         cpus = ctx.Queue()
@@ -230,7 +263,7 @@ def _run_ray(tasks: list[Task], status: SweepStatus, address: str | None = None,
         remote = ray.remote(num_cpus=1, max_retries=retries, retry_exceptions=False)(_run_task)
         refs = {}
         for i, t in enumerate(tasks):
-            refs[remote.remote(t.spec)] = i
+            refs[remote.remote(t.specs[0])] = i
             status.running.add(i)
         waiting = list(refs)
         while waiting:
@@ -253,12 +286,14 @@ _BACKENDS: dict[str, tuple[Callable, bool]] = {
 
 
 def run_plan(plan: Plan, backend: str = "local", *, workers: int = 2, address: str | None = None,
-             retries: int = 3, quiet: bool = False) -> SweepStatus:
-    """Run every unfinished run of ``plan``; returns the final status (failures included)."""
+             retries: int = 3, quiet: bool = False, max_lanes: int = 16) -> SweepStatus:
+    """Run every unfinished run of ``plan``; returns the final status (failures included).
+    ``max_lanes`` bounds the lanes (seeds × grid points) the local backend trains as one
+    batch: each lane holds its own replay buffer in memory."""
     if backend not in _BACKENDS:
         raise ValueError(f"--backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
     fn, per_seed = _BACKENDS[backend]
-    tasks = tasks_of(plan, per_seed)
+    tasks = tasks_of(plan, per_seed, max_lanes)
     status = SweepStatus(tasks)
     with _Display(status, quiet):
         fn(tasks, status, workers=workers, address=address, retries=retries)

@@ -23,6 +23,9 @@ class Sweep:
     """local: in this process, seeds together; process: one run per worker; ray: Ray tasks."""
     workers: int = 2
     """Worker processes of the process backend."""
+    max_lanes: int = 16
+    """local backend: most lanes (seeds × grid points of one configuration and env) trained
+    as one batch; each lane keeps its own replay buffer in memory."""
     address: str | None = None
     """Ray cluster to join: auto or HOST:PORT (default: start a local Ray instance)."""
     retries: int = 3
@@ -37,7 +40,7 @@ def default_out(name: str, scale: float) -> Path:
     return Path("sweeps") / (name if scale == 1 else f"{name}-scale{scale:g}")
 
 
-def plan_lines(plan, backend: str, workers: int) -> list[str]:
+def plan_lines(plan, backend: str, workers: int, max_lanes: int = 16) -> list[str]:
     from pglab.runner.plan import estimate_seconds
 
     sw = plan.sweep
@@ -51,7 +54,8 @@ def plan_lines(plan, backend: str, workers: int) -> list[str]:
         lines.append(f"  {c.name}: {c.algo}{' preset ' + c.preset if c.preset else ''}, "
                      f"{n} grid point{'s' * (n != 1)} ({grid})")
     workers_eff = 1 if backend == "local" else workers
-    est = estimate_seconds(plan, workers=workers_eff, multi_seed=backend == "local")
+    est = estimate_seconds(plan, workers=workers_eff, per_seed=backend != "local",
+                           max_lanes=max_lanes)
     when = f"{est / 3600:.1f} h" if est >= 3600 else f"{est / 60:.0f} min"
     lines.append(f"  {plan.n_runs} runs, {plan.env_steps:,} env steps; estimated "
                  f"{when} on this machine with the {backend} backend"
@@ -66,19 +70,21 @@ def sweep(cfg: Sweep) -> int:
 
     if cfg.workers < 1:
         raise ValueError(f"--workers must be >= 1, got {cfg.workers}")
+    if cfg.max_lanes < 1:
+        raise ValueError(f"--max-lanes must be >= 1, got {cfg.max_lanes}")
     if cfg.retries < 0:
         raise ValueError(f"--retries must be >= 0, got {cfg.retries}")
     spec = scaled(load_sweep(cfg.spec), cfg.scale)
     out = cfg.out or default_out(spec.name, cfg.scale)
     plan = expand(spec, out, cfg.scale)
     console = Console(stderr=True)
-    for line in plan_lines(plan, cfg.backend, cfg.workers):
+    for line in plan_lines(plan, cfg.backend, cfg.workers, cfg.max_lanes):
         console.print(line, highlight=False, soft_wrap=True)
     if cfg.dry_run:
         return 0
     write_plan(plan)
     status = run_plan(plan, cfg.backend, workers=cfg.workers, address=cfg.address,
-                      retries=cfg.retries, quiet=cfg.quiet)
+                      retries=cfg.retries, quiet=cfg.quiet, max_lanes=cfg.max_lanes)
     for i, msg in sorted(status.failed.items()):
         console.print(f"failed: {status.tasks[i].label}: {msg}", highlight=False, soft_wrap=True)
     if status.failed:

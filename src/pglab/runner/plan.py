@@ -16,6 +16,7 @@ sweep and on every machine.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import math
@@ -99,6 +100,7 @@ def expand(sweep: SweepSpec, out: str | Path, scale: float = 1.0) -> Plan:
         for env in sweep.envs:
             for point in grid_points(c):
                 agent, loop = resolve(sweep, c, point)
+                loop = scaled_warmup(loop, scale)
                 name = grid_name(point)
                 spec = RunSpec(algo=c.algo, env_id=env, seeds=sweep.seeds,
                                out=out / c.name / env / name, agent=agent, loop=loop,
@@ -106,6 +108,16 @@ def expand(sweep: SweepSpec, out: str | Path, scale: float = 1.0) -> Plan:
                 groups.append(Group(c.name, env, point, name, spec,
                                     tuple(run_id(spec, s) for s in sweep.seeds)))
     return Plan(sweep, out, scale, tuple(groups))
+
+
+def scaled_warmup(loop: Any, scale: float) -> Any:
+    """An off-policy loop's random warm-up under --scale: min(ls, max(⌈scale·ls⌉,
+    ⌈steps/10⌉)), so a shrunk run still learns for most of its (shrunk) steps."""
+    ls = getattr(loop, "learning_starts", None)
+    if ls is None or scale >= 1:
+        return loop
+    return dataclasses.replace(loop, learning_starts=min(
+        ls, max(math.ceil(scale * ls), math.ceil(loop.steps / 10))))
 
 
 def write_plan(plan: Plan) -> None:
@@ -147,33 +159,32 @@ EVAL_STEPS_PER_SECOND = 4000.0
 COMPILE_SECONDS = {"off-policy": 30.0, "on-policy": 15.0}
 
 
-def estimate_seconds(plan: Plan, workers: int = 1, multi_seed: bool = True) -> float:
-    """Rough wall time of the plan on this machine: training steps at the measured rates,
-    evaluation episodes at their time limits and a compile per group (per run without the
-    multi-seed path), spread over ``workers`` processes."""
+def estimate_seconds(plan: Plan, workers: int = 1, per_seed: bool = False,
+                     max_lanes: int = 16) -> float:
+    """Rough wall time of the plan on this machine: training steps at the measured rates of
+    each work unit's lane count, evaluation episodes at their time limits and a compile per
+    work unit (see `pglab.runner.backends.tasks_of`), spread over ``workers`` processes."""
     from pglab.agents import ALGORITHMS
     from pglab.envs import make_env
+    from pglab.runner.backends import tasks_of
 
     limits: dict[str, int] = {}
     total = 0.0
-    for g in plan.groups:
-        fam = ALGORITHMS[g.spec.algo].family
-        n = len(g.spec.seeds) if multi_seed else 1
-        key = max((k for k in RATES if k[0] == fam and k[1] <= n), key=lambda k: k[1])
-        rate = RATES[key]
-        if g.env not in limits:
+    for task in tasks_of(plan, per_seed, max_lanes):
+        spec = task.specs[0]
+        fam = ALGORITHMS[spec.algo].family
+        lanes = len(task.run_dirs)
+        key = max((k for k in RATES if k[0] == fam and k[1] <= lanes), key=lambda k: k[1])
+        if spec.env_id not in limits:
             try:
-                env = make_env(g.env)
-                limits[g.env] = int(env.spec.max_episode_steps or 1000)
+                env = make_env(spec.env_id)
+                limits[spec.env_id] = int(env.spec.max_episode_steps or 1000)
                 env.close()
             except ValueError:
-                limits[g.env] = 1000
-        loop = g.spec.loop
+                limits[spec.env_id] = 1000
+        loop = spec.loop
         evals = math.ceil(loop.steps / loop.eval_every) + 1
-        eval_steps = evals * loop.eval_episodes * limits[g.env]
-        seeds = len(g.spec.seeds)
-        train_s = loop.steps * seeds / (rate * n) if multi_seed else loop.steps * seeds / rate
-        compiles = 1 if multi_seed else seeds
-        total += train_s + eval_steps * seeds / EVAL_STEPS_PER_SECOND + \
-            compiles * COMPILE_SECONDS[fam]
+        eval_steps = evals * loop.eval_episodes * limits[spec.env_id] * lanes
+        total += loop.steps / RATES[key] + eval_steps / EVAL_STEPS_PER_SECOND + \
+            COMPILE_SECONDS[fam]
     return total / max(1, workers)

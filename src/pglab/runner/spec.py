@@ -308,7 +308,9 @@ def scaled(sweep: SweepSpec, scale: float) -> SweepSpec:
     * the first max(2, ⌈scale · n⌉) seeds (at most n);
     * each grid list keeps max(2, ⌈scale · len⌉) values (all, if it has fewer) at evenly
       spaced positions, its ends included, so every grid still has a sensitivity curve;
-    * every configuration and every env is kept.
+    * every configuration and every env is kept;
+    * an off-policy loop's random warm-up becomes min(ls, max(⌈scale·ls⌉, ⌈steps'/10⌉))
+      (applied by `pglab.runner.plan.expand`).
     """
     if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not \
             (0 < scale <= 1) or not math.isfinite(scale):

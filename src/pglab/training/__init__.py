@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Sequence
 
 
 def train(spec: Any, quiet: bool = False) -> list[dict]:
@@ -14,3 +14,14 @@ def train(spec: Any, quiet: bool = False) -> list[dict]:
     else:
         from pglab.training.offpolicy import train as run
     return run(spec, quiet=quiet)
+
+
+def train_batch(specs: Sequence[Any], quiet: bool = False) -> list[list[dict]]:
+    """Train specs that share compiled programs together (`offpolicy.train_batch`: one vmapped
+    batch of every seed of every spec); on-policy specs train one after another."""
+    from pglab.agents import ALGORITHMS
+
+    if specs and ALGORITHMS[specs[0].algo].family == "off-policy":
+        from pglab.training.offpolicy import train_batch as run_batch
+        return run_batch(specs, quiet=quiet)
+    return [train(s, quiet=quiet) for s in specs]

@@ -213,11 +213,10 @@ class Eval:
 def _load_agent_state(progs: Any, ckpt: Path) -> Any:
     """The checkpointed agent state of one seed, as a batch of one raw state."""
     import jax
-    import jax.numpy as jnp
 
     from pglab.training.checkpoint import load_pytree
 
-    template = progs.init(jnp.asarray([0], jnp.uint32))
+    template = progs.init_states([0])
     state, _ = load_pytree(progs.typed(jax.tree_util.tree_map(lambda x: x[0], template)),
                            ckpt / "agent.npz")
     return jax.tree_util.tree_map(lambda x: x[None], progs.raw(state))

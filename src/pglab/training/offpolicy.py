@@ -20,6 +20,7 @@ import functools
 import json
 import math
 import time
+import dataclasses
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
@@ -44,7 +45,8 @@ from pglab.training.checkpoint import (CheckpointError, latest_checkpoint, load_
 from pglab.training.rundir import (EVAL_COLUMNS, TRAIN_COLUMNS, CSVLog, prepare_run_dir,
                                    read_json, versions, write_done)
 
-__all__ = ["LoopConfig", "RunSpec", "TrainingDiverged", "train", "run_dirs", "evaluate"]
+__all__ = ["LoopConfig", "RunSpec", "TrainingDiverged", "train", "train_batch", "batch_key",
+           "run_dirs", "evaluate"]
 
 
 @dataclass(frozen=True)
@@ -210,7 +212,8 @@ class Programs:
         self.agent = agent
         raw, typed = key_codec(agent.init)
         self.raw, self.typed = raw, typed
-        self.init = jax.jit(jax.vmap(lambda seed: raw(agent.init(jax.random.key(seed)))))
+        self.init = jax.jit(jax.vmap(
+            lambda seed, hyper: raw(agent.init(jax.random.key(seed), hyper))))
         self.act = jax.jit(jax.vmap(lambda state, obs: agent.act(typed(state), obs)))
 
         o, a = obs_dim, act_dim
@@ -253,9 +256,29 @@ class Programs:
 
         self.step = step
 
+    def init_states(self, seeds: Sequence[int], configs: Sequence[Any] | None = None) -> Any:
+        """Fresh raw states of seeds[i] with configs[i]'s traced hyperparameters (default:
+        the shared config's), stacked."""
+        configs = [self.agent.config] * len(seeds) if configs is None else configs
+        hyper = _stack([self.agent.hyper(c) for c in configs])
+        return self.init(jnp.asarray(seeds, jnp.uint32), hyper)
+
+
+def programs(algo: str, cfg: Any, obs_dim: int, act_dim: int) -> Programs:
+    """The compiled programs for ``cfg``, shared by every config that differs from it only in
+    the agent's traced fields (a sweep's grid points): their values live in the state."""
+    return _programs(algo, shared_config(algo, cfg), obs_dim, act_dim)
+
+
+def shared_config(algo: str, cfg: Any) -> Any:
+    """``cfg`` with its traced fields reset to the algorithm's defaults."""
+    entry = ALGORITHMS[algo]
+    default = entry.default_config()
+    return dataclasses.replace(cfg, **{f: getattr(default, f) for f in entry.traced})
+
 
 @functools.lru_cache(maxsize=8)
-def programs(algo: str, cfg: Any, obs_dim: int, act_dim: int) -> Programs:
+def _programs(algo: str, cfg: Any, obs_dim: int, act_dim: int) -> Programs:
     return Programs(algo, cfg, obs_dim, act_dim)
 
 
@@ -285,7 +308,7 @@ class Lane:
                                  max_episode_steps=loop.max_episode_steps)
         self.buffer = ReplayBuffer(self.spec.obs_dim, self.spec.act_dim,
                                    loop.buffer_size, seed=seed)
-        self.noise = agent.action_noise(seed + 1)
+        self.noise = agent.action_noise(seed + 1, spec.agent)
         self.rng = np.random.default_rng([seed, 2])   # warm-up actions
         self.obs, _ = self.env.reset(seed=seed)
         self.episodes = 0
@@ -421,49 +444,82 @@ def train(spec: RunSpec, quiet: bool = False) -> list[dict]:
 
     Returns one summary per seed (the contents of its done.json).
     """
-    with pinned(spec.cpu):
-        return _train(spec, quiet)
+    return train_batch([spec], quiet)[0]
 
 
-def _train(spec: RunSpec, quiet: bool) -> list[dict]:
-    dirs = run_dirs(spec)
+def batch_key(spec: RunSpec) -> tuple:
+    """Specs with equal keys can train as one batch: same algorithm, env, loop and compiled
+    programs (their agent configs differ at most in the traced fields)."""
+    return (spec.algo, spec.env_id, spec.loop, shared_config(spec.algo, spec.agent),
+            spec.tensorboard, spec.cpu)
+
+
+def train_batch(specs: Sequence[RunSpec], quiet: bool = False) -> list[list[dict]]:
+    """Train several specs as one vmapped batch of lanes (seeds × specs), one compiled step.
+
+    The specs must share a `batch_key`; a sweep passes the grid points of one configuration
+    and env. Each lane follows its own config, seed and run directory exactly as a separate
+    run would (up to the rounding of batched kernels). Returns each spec's summaries.
+    """
+    if not specs:
+        return []
+    keys = {batch_key(s) for s in specs}
+    if len(keys) > 1:
+        raise ValueError("train_batch needs specs that differ only in traced agent fields "
+                         f"({', '.join(ALGORITHMS[specs[0].algo].traced) or 'none'}) and "
+                         "their seeds and directories")
+    with pinned(specs[0].cpu):
+        return _train(list(specs), quiet)
+
+
+def _train(specs: list[RunSpec], quiet: bool) -> list[list[dict]]:
+    spec = specs[0]
     if spec.tensorboard:
         _tensorboard_writers([])  # a missing extra fails before anything is written
     # Validate the env and the agent before any run directory is created.
     probe = make_env(spec.env_id, spec.seeds[0])
     env_spec = continuous_spec(probe, spec.algo.upper())
     probe.close()
-    return train_pending(spec, dirs, lambda members, start: _train_group(
-        spec, members, start, env_spec, quiet))
+    return train_pending([(s, run_dirs(s)) for s in specs], lambda members, start:
+                         _train_group(members, start, env_spec, quiet))
 
 
-def train_pending(spec: RunSpec, dirs: list[Path],
-                  train_group: Callable[[list[tuple[int, Path]], int], list[dict]]
-                  ) -> list[dict]:
-    """Claim every seed's run directory, skip the finished ones, and train the rest with
-    ``train_group(members, start)``: seeds resumed from the same checkpoint step train
-    together (one vmapped group), different steps as separate groups. Returns one summary
-    per seed, in seed order."""
-    status = _ready_lanes(spec, dirs)
-    summaries = {seed: read_json(d / "done.json") for seed, d, s in status if s == "done"}
-    groups: dict[int, list[tuple[int, Path]]] = collections.defaultdict(list)
-    for seed, d, s in status:
-        if s != "done":
+Member = tuple[Any, int, Path]
+"""(spec, seed, run directory) of one lane."""
+
+
+def train_pending(entries: Sequence[tuple[Any, list[Path]]],
+                  train_group: Callable[[list[Member], int], list[dict]]
+                  ) -> list[list[dict]]:
+    """Claim every run directory of every (spec, dirs) entry, skip the finished ones, and
+    train the rest with ``train_group(members, start)``: lanes resumed from the same
+    checkpoint step train together (one vmapped group), different steps as separate
+    groups. Returns each entry's summaries, one per seed, in seed order."""
+    summaries: dict[tuple[int, int], dict] = {}
+    groups: dict[int, list[Member]] = collections.defaultdict(list)
+    owner: dict[Path, int] = {}
+    for e, (spec, dirs) in enumerate(entries):
+        for seed, d, s in _ready_lanes(spec, dirs):
+            if s == "done":
+                summaries[e, seed] = read_json(d / "done.json")
+                continue
             latest = latest_checkpoint(d / "checkpoints")
-            groups[latest[0] if latest else 0].append((seed, d))
+            groups[latest[0] if latest else 0].append((spec, seed, d))
+            owner[d] = e
     for start in sorted(groups):
-        for summary in train_group(groups[start], start):
-            summaries[summary["seed"]] = summary
-    return [summaries[s] for s in spec.seeds]
+        members = groups[start]
+        for (_, seed, d), summary in zip(members, train_group(members, start)):
+            summaries[owner[d], seed] = summary
+    return [[summaries[e, s] for s in spec.seeds] for e, (spec, _) in enumerate(entries)]
 
 
-def _train_group(spec: RunSpec, members: list[tuple[int, Path]], start: int, env_spec,
-                 quiet: bool) -> list[dict]:
+def _train_group(members: list[Member], start: int, env_spec, quiet: bool) -> list[dict]:
+    spec = members[0][0]   # loop, env and shared config are common to the batch
     loop = spec.loop
     progs = programs(spec.algo, spec.agent, env_spec.obs_dim, env_spec.act_dim)
     agent = progs.agent
-    lanes = [Lane(spec, seed, d, agent) for seed, d in members]
-    states = progs.init(jnp.asarray([lane.seed for lane in lanes], jnp.uint32))
+    lanes = [Lane(s, seed, d, agent) for s, seed, d in members]
+    states = progs.init_states([lane.seed for lane in lanes], [s.agent for s, _, _ in members])
     update_count, elapsed0 = 0, 0.0
     pending_action = None
     if start == 0:
@@ -568,6 +624,8 @@ def _train_group(spec: RunSpec, members: list[tuple[int, Path]], start: int, env
     g, batch_size = loop.gradient_steps, spec.agent.batch_size
     packed = np.empty((n_lanes, g * batch_size, lanes[0].buffer.packed_width()), np.float32)
     desc = f"{spec.algo} {spec.env_id} seeds {','.join(str(lane.seed) for lane in lanes)}"
+    if len({id(s) for s, _, _ in members}) > 1:
+        desc = f"{spec.algo} {spec.env_id} {len(lanes)} lanes"
     with training_progress(desc, loop.steps, start, quiet) as progress:
         for t in range(start, loop.steps):
             if t < loop.learning_starts or pending_action is None:

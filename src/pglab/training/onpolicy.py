@@ -104,6 +104,12 @@ class OnPolicyPrograms:
 
         self.sample, self.update = sample, update
 
+    def init_states(self, seeds: Sequence[int], configs: Sequence[Any] | None = None) -> Any:
+        """Fresh raw states of ``seeds``, stacked (on-policy agents trace no hyperparameters,
+        so ``configs`` must be the shared config, as in `offpolicy.Programs.init_states`)."""
+        del configs
+        return self.init(jnp.asarray(seeds, jnp.uint32))
+
 
 @functools.lru_cache(maxsize=8)
 def programs(algo: str, cfg: Any, obs_dim: int, action: ActionSpec) -> OnPolicyPrograms:
@@ -264,8 +270,8 @@ def _train(spec: RunSpec, quiet: bool) -> list[dict]:
     one_hot = one_hot_observations(probe)
     pspec = policy_spec(FlattenObservation(probe) if one_hot else probe, spec.algo.upper())
     probe.close()
-    return train_pending(spec, dirs, lambda members, start: _train_group(
-        spec, members, start, pspec, one_hot, quiet))
+    return train_pending([(spec, dirs)], lambda members, start: _train_group(
+        spec, [(seed, d) for _, seed, d in members], start, pspec, one_hot, quiet))[0]
 
 
 def _train_group(spec: RunSpec, members: list[tuple[int, Path]], start: int, pspec,
@@ -274,7 +280,7 @@ def _train_group(spec: RunSpec, members: list[tuple[int, Path]], start: int, psp
     action = ActionSpec(pspec.discrete, pspec.act_dim)
     progs = programs(spec.algo, cfg, pspec.obs_dim, action)
     lanes = [Lane(spec, seed, d, pspec, one_hot) for seed, d in members]
-    states = progs.init(jnp.asarray([lane.seed for lane in lanes], jnp.uint32))
+    states = progs.init_states([lane.seed for lane in lanes])
     elapsed0 = 0.0
     batch = cfg.batch_size
     if start % batch:

@@ -1,0 +1,65 @@
+"""How the local backend batches a plan: grid points of one configuration and env share a
+vmapped batch up to --max-lanes lanes, and a failing batch falls back to its points."""
+
+import pglab.training
+from pglab.runner import backends, expand, parse_sweep
+
+SPEC = """\
+name: grid
+envs: [Pendulum-v1, MountainCarContinuous-v0]
+seeds: [0, 1]
+steps: 400
+configs:
+  d:
+    algo: td3-ald
+    preset: d
+    grid: {beta: [1.0e-4, 1.0e-6], exploration_sigma: [0.1, 0.3]}
+  other:
+    algo: td3
+    grid: {tau: [0.01, 0.02]}
+"""
+
+
+def plan(tmp_path):
+    return expand(parse_sweep(SPEC), tmp_path / "out")
+
+
+def test_grid_points_of_one_config_and_env_share_a_batch(tmp_path):
+    p = plan(tmp_path)
+    tasks = backends.tasks_of(p, per_seed=False, max_lanes=16)
+    # d: 4 traced grid points × 2 seeds per env = one batch of 8 lanes per env;
+    # other: tau is compiled in, so each of its points is a batch of its own.
+    sizes = sorted((t.specs[0].out.parent.parent.name, t.specs[0].env_id, len(t.run_dirs))
+                   for t in tasks)
+    assert sizes == sorted([("d", "Pendulum-v1", 8), ("d", "MountainCarContinuous-v0", 8)]
+                           + [("other", e, 2) for e in ("Pendulum-v1",
+                                                        "MountainCarContinuous-v0")] * 2)
+    assert sum(len(t.run_dirs) for t in tasks) == p.n_runs
+    small = backends.tasks_of(p, per_seed=False, max_lanes=4)
+    assert max(len(t.run_dirs) for t in small) == 4 and len(small) == len(tasks) + 2
+    per_seed = backends.tasks_of(p, per_seed=True)
+    assert len(per_seed) == p.n_runs and all(len(t.run_dirs) == 1 for t in per_seed)
+
+
+def test_a_failing_batch_is_retried_point_by_point(tmp_path, monkeypatch):
+    p = plan(tmp_path)
+    task = next(t for t in backends.tasks_of(p, False, 16) if len(t.specs) > 1)
+    bad = task.specs[2]
+    alone = []
+
+    def batch(specs, quiet=False):
+        raise ValueError("critic_loss became nan")
+
+    def one(spec):
+        alone.append(spec)
+        if spec is bad:
+            raise ValueError(f"{spec.out} diverged")
+        return []
+
+    monkeypatch.setattr(pglab.training, "train_batch", batch)
+    monkeypatch.setattr(backends, "_run_task", one)
+    status = backends.SweepStatus([task])
+    backends._run_local([task], status)
+    assert alone == list(task.specs)
+    assert list(status.failed) == [0] and str(bad.out) in status.failed[0]
+    assert "Pendulum" in task.label or "MountainCar" in task.label
