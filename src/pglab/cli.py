@@ -7,6 +7,7 @@ parsed config. Library errors (`ValueError`) become a one-paragraph message and 
 
 from __future__ import annotations
 
+import errno
 import sys
 from dataclasses import dataclass
 from typing import Callable
@@ -157,6 +158,18 @@ def dispatch(argv: list[str]) -> int:
             raise
         err.print(f"{prog}: error: {e}", highlight=False, markup=False, soft_wrap=True)
         err.print("(run with --debug for the traceback)", highlight=False, style="dim")
+        return 2
+    except OSError as e:
+        if debug:
+            raise
+        where = f" writing {e.filename}" if e.filename else ""
+        hint = ""
+        if e.errno in (errno.ENOSPC, errno.EDQUOT):
+            hint = ("; every file is written atomically, so finished runs and the last "
+                    "checkpoints are intact: free some space and rerun the same command to "
+                    "resume")
+        err.print(f"{prog}: error{where}: {e.strerror or e}{hint}", highlight=False,
+                  markup=False, soft_wrap=True)
         return 2
     except KeyboardInterrupt:
         err.print(f"{prog}: interrupted; rerun the same command to resume", highlight=False)

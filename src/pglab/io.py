@@ -19,9 +19,12 @@ def atomic_write(path: str | os.PathLike, data: str | bytes) -> Path:
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as e:
         if os.path.exists(tmp):
             os.unlink(tmp)
+        if isinstance(e, OSError) and e.filename is None:
+            # write/fsync errors (a full disk) carry no file name: name the target.
+            raise OSError(e.errno, e.strerror or str(e), str(path)) from e
         raise
     return path
 

@@ -50,14 +50,14 @@ def test_a_failing_batch_is_retried_point_by_point(tmp_path, monkeypatch):
     def batch(specs, quiet=False):
         raise ValueError("critic_loss became nan")
 
-    def one(spec):
+    def one(spec, quiet=False):
         alone.append(spec)
         if spec is bad:
             raise ValueError(f"{spec.out} diverged")
         return []
 
     monkeypatch.setattr(pglab.training, "train_batch", batch)
-    monkeypatch.setattr(backends, "_run_task", one)
+    monkeypatch.setattr(pglab.training, "train", one)
     status = backends.SweepStatus([task])
     backends._run_local([task], status)
     assert alone == list(task.specs)

@@ -129,6 +129,36 @@ def test_killed_sweep_rerun_equals_an_uninterrupted_sweep(tmp_path):
     assert complete(out) == ref
 
 
+def test_a_full_disk_is_a_clear_error_and_the_rerun_completes(capsys, tmp_path, monkeypatch):
+    """ENOSPC while the second group writes: one clear message; the first group's finished
+    runs are untouched, nothing half-written is left, and a rerun completes the sweep."""
+    import errno
+
+    spec = tmp_path / "tiny.yaml"
+    spec.write_text(SPEC)
+    out = tmp_path / "sweep"
+    real_fsync = os.fsync
+
+    def fsync(fd):
+        if len(list(out.glob("*/*/*/seed=*/done.json"))) >= 2:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return real_fsync(fd)
+
+    monkeypatch.setattr(os, "fsync", fsync)
+    assert main(["sweep", str(spec), "--out", str(out), "--quiet"]) == 2
+    err = " ".join(capsys.readouterr().err.split())
+    assert "No space left on device" in err and "rerun the same command" in err
+    assert "writing " in err  # the file being written is named
+    finished = {p: p.read_bytes() for d in out.glob("*/*/*/seed=*")
+                if (d / "done.json").exists() for p in d.rglob("*") if p.is_file()}
+    assert len({p.parent for p in finished if p.name == "done.json"}) == 2
+    assert not list(out.rglob("*.tmp"))
+    monkeypatch.setattr(os, "fsync", real_fsync)
+    assert main(["sweep", str(spec), "--out", str(out), "--quiet"]) == 0
+    complete(out)
+    assert {p: p.read_bytes() for p in finished} == finished
+
+
 def _children(pid):
     try:
         with open(f"/proc/{pid}/task/{pid}/children") as f:

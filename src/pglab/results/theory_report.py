@@ -260,7 +260,7 @@ def plot_gap_curves(sweep_dir: Path, sw: _Study, states: int, path: Path) -> Pat
     if not drawn:
         plt.close(fig)
         return None
-    fig.suptitle(f"Sub-optimality vs iteration at each method's best step size (mean over "
+    fig.suptitle(f"Sub-optimality vs iteration at each method's best step size\n(mean over "
                  f"seeds, band: min–max; runs stop at ε; axis cut at ε/1000)")
     fig.tight_layout()
     return _save(fig, path)
@@ -381,7 +381,8 @@ def _slope(x, y) -> float | None:
     ok = np.isfinite(x) & np.isfinite(y) & (x > 0) & (y > 0)
     if ok.sum() < 2 or np.ptp(np.log(x[ok])) == 0:
         return None
-    return float(np.polyfit(np.log(x[ok]), np.log(y[ok]), 1)[0])
+    # Rounded: a constant bound would otherwise print as a 1e-16 slope.
+    return round(float(np.polyfit(np.log(x[ok]), np.log(y[ok]), 1)[0]), 3)
 
 
 def _exponents(sw: _Study, s_ref: int, g_ref: float) -> list[dict]:

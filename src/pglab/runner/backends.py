@@ -4,10 +4,10 @@
   points of one configuration × env (at most ``max_lanes`` lanes), trained together as one
   vmapped program (`pglab.training.train_batch`): the grid's hyperparameters are traced, so
   one compile serves the whole grid.
-* ``process``: one run (one seed) per task on a pool of ``workers`` processes, each pinned
-  to its own CPU. A worker that dies (SIGKILL, out of memory) breaks the pool; the pool is
+* ``process``: tasks on a pool of ``workers`` processes, each pinned to its own CPU; a task
+  is one run (one seed) by default, or a batch as above with ``max_lanes`` > 1. A worker that dies (SIGKILL, out of memory) breaks the pool; the pool is
   rebuilt and the unfinished runs are resubmitted, up to ``retries`` times each.
-* ``ray``: one run per Ray task (``max_retries=retries``, so Ray reschedules a task whose
+* ``ray``: one task (one run by default, or a batch) per Ray task (``max_retries=retries``, so Ray reschedules a task whose
   worker died) on the cluster at ``address`` ("auto" joins a running one; None starts a
   local instance).
 
@@ -171,32 +171,36 @@ class _Display:
 # backends
 
 
-def _run_task(spec: Any) -> list[dict]:
-    from pglab.training import train
-    return train(spec, quiet=True)
+def _run_task(specs: Sequence[Any]) -> list[str]:
+    """Train one task; returns the errors of its runs that failed (empty: all finished).
+
+    One diverging grid point stops its whole batch, so a failed batch goes on point by point
+    from the checkpoints: only the points that fail alone are failures.
+    """
+    from pglab.training import train, train_batch
+
+    try:
+        train_batch(specs, quiet=True)
+        return []
+    except ValueError as e:  # a diverged or refused run: the others go on
+        if len(specs) == 1:
+            return [str(e)]
+    errors = []
+    for spec in specs:
+        try:
+            train(spec, quiet=True)
+        except ValueError as e:
+            errors.append(str(e))
+    return errors
 
 
 def _run_local(tasks: list[Task], status: SweepStatus, **_: Any) -> None:
-    from pglab.training import train_batch
-
     for i, task in enumerate(tasks):
         status.running.add(i)
         try:
-            train_batch(task.specs, quiet=True)
-        except ValueError as e:  # a diverged or refused run: the others go on
-            if len(task.specs) == 1:
-                status.failed[i] = str(e)
-            else:
-                # One diverging grid point stops its whole batch: go on point by point from
-                # the checkpoints, so only the points that fail alone are failures.
-                errors = []
-                for spec in task.specs:
-                    try:
-                        _run_task(spec)
-                    except ValueError as e1:
-                        errors.append(str(e1))
-                if errors:
-                    status.failed[i] = "; ".join(errors)
+            errors = _run_task(task.specs)
+            if errors:
+                status.failed[i] = "; ".join(errors)
         finally:
             status.running.discard(i)
 
@@ -214,7 +218,8 @@ def _run_process(tasks: list[Task], status: SweepStatus, workers: int = 2,
                  retries: int = 3, **_: Any) -> None:
     ctx = multiprocessing.get_context("spawn")  # fork + JAX threads can deadlock
     # The workers pin themselves; the runs must not re-pin (RunSpec.cpu=None).
-    pending = {i: dataclasses.replace(t.specs[0], cpu=None) for i, t in enumerate(tasks)}
+    pending = {i: tuple(dataclasses.replace(s, cpu=None) for s in t.specs)
+               for i, t in enumerate(tasks)}
     attempts = {i: 0 for i in pending}
     while pending:
         cpus = ctx.Queue()
@@ -226,21 +231,20 @@ def _run_process(tasks: list[Task], status: SweepStatus, workers: int = 2,
         with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
                                     initializer=_pin_worker, initargs=(cpus,)) as pool:
             futures = {}
-            for i, spec in pending.items():
+            for i, specs in pending.items():
                 attempts[i] += 1
-                futures[pool.submit(_run_task, spec)] = i
+                futures[pool.submit(_run_task, specs)] = i
                 status.running.add(i)
             for fut in cf.as_completed(futures):
                 i = futures[fut]
                 status.running.discard(i)
                 try:
-                    fut.result()
+                    errors = fut.result()
                     pending.pop(i)
+                    if errors:
+                        status.failed[i] = "; ".join(errors)
                 except cf.process.BrokenProcessPool:
                     broken = True  # a worker died: every unfinished task is resubmitted
-                except ValueError as e:
-                    status.failed[i] = str(e)
-                    pending.pop(i)
         if broken:
             for i in [i for i in pending if attempts[i] > retries]:
                 status.failed[i] = f"worker died {attempts[i]} times"
@@ -263,7 +267,7 @@ def _run_ray(tasks: list[Task], status: SweepStatus, address: str | None = None,
         remote = ray.remote(num_cpus=1, max_retries=retries, retry_exceptions=False)(_run_task)
         refs = {}
         for i, t in enumerate(tasks):
-            refs[remote.remote(t.specs[0])] = i
+            refs[remote.remote(t.specs)] = i
             status.running.add(i)
         waiting = list(refs)
         while waiting:
@@ -272,7 +276,9 @@ def _run_ray(tasks: list[Task], status: SweepStatus, address: str | None = None,
                 i = refs[ref]
                 status.running.discard(i)
                 try:
-                    ray.get(ref)
+                    errors = ray.get(ref)
+                    if errors:
+                        status.failed[i] = "; ".join(errors)
                 except Exception as e:  # noqa: BLE001 - Ray wraps the task's exception
                     cause = getattr(e, "cause", None)
                     status.failed[i] = str(cause or e)
@@ -281,19 +287,26 @@ def _run_ray(tasks: list[Task], status: SweepStatus, address: str | None = None,
             ray.shutdown()
 
 
-_BACKENDS: dict[str, tuple[Callable, bool]] = {
-    "local": (_run_local, False), "process": (_run_process, True), "ray": (_run_ray, True)}
+_BACKENDS: dict[str, Callable] = {"local": _run_local, "process": _run_process, "ray": _run_ray}
+
+
+def default_max_lanes(backend: str) -> int:
+    """Lanes per task: batches of 16 in process; one run per task on the pools."""
+    return 16 if backend == "local" else 1
 
 
 def run_plan(plan: Plan, backend: str = "local", *, workers: int = 2, address: str | None = None,
-             retries: int = 3, quiet: bool = False, max_lanes: int = 16) -> SweepStatus:
+             retries: int = 3, quiet: bool = False, max_lanes: int | None = None
+             ) -> SweepStatus:
     """Run every unfinished run of ``plan``; returns the final status (failures included).
-    ``max_lanes`` bounds the lanes (seeds × grid points) the local backend trains as one
-    batch: each lane holds its own replay buffer in memory."""
+    ``max_lanes`` bounds the lanes (seeds × grid points) one task trains as one batch (each
+    lane holds its own replay buffer in memory); 1 means one run per task; default
+    `default_max_lanes`."""
     if backend not in _BACKENDS:
         raise ValueError(f"--backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
-    fn, per_seed = _BACKENDS[backend]
-    tasks = tasks_of(plan, per_seed, max_lanes)
+    fn = _BACKENDS[backend]
+    lanes = default_max_lanes(backend) if max_lanes is None else max_lanes
+    tasks = tasks_of(plan, per_seed=lanes == 1, max_lanes=lanes)
     status = SweepStatus(tasks)
     with _Display(status, quiet):
         fn(tasks, status, workers=workers, address=address, retries=retries)

@@ -23,9 +23,10 @@ class Sweep:
     """local: in this process, seeds together; process: one run per worker; ray: Ray tasks."""
     workers: int = 2
     """Worker processes of the process backend."""
-    max_lanes: int = 16
-    """local backend: most lanes (seeds × grid points of one configuration and env) trained
-    as one batch; each lane keeps its own replay buffer in memory."""
+    max_lanes: int | None = None
+    """Most lanes (seeds × grid points of one configuration and env) one task trains as one
+    vmapped batch; each lane keeps its own replay buffer in memory. 1 is one run per task.
+    Default: 16 on local, 1 on process and ray."""
     address: str | None = None
     """Ray cluster to join: auto or HOST:PORT (default: start a local Ray instance)."""
     retries: int = 3
@@ -40,9 +41,11 @@ def default_out(name: str, scale: float) -> Path:
     return Path("sweeps") / (name if scale == 1 else f"{name}-scale{scale:g}")
 
 
-def plan_lines(plan, backend: str, workers: int, max_lanes: int = 16) -> list[str]:
+def plan_lines(plan, backend: str, workers: int, max_lanes: int | None = None) -> list[str]:
+    from pglab.runner.backends import default_max_lanes
     from pglab.runner.plan import estimate_seconds
 
+    lanes = default_max_lanes(backend) if max_lanes is None else max_lanes
     sw = plan.sweep
     lines = [f"sweep {sw.name!r} (scale {plan.scale:g}) → {plan.out}",
              f"  {len(sw.configs)} configurations × {len(sw.envs)} envs, seeds "
@@ -54,8 +57,7 @@ def plan_lines(plan, backend: str, workers: int, max_lanes: int = 16) -> list[st
         lines.append(f"  {c.name}: {c.algo}{' preset ' + c.preset if c.preset else ''}, "
                      f"{n} grid point{'s' * (n != 1)} ({grid})")
     workers_eff = 1 if backend == "local" else workers
-    est = estimate_seconds(plan, workers=workers_eff, per_seed=backend != "local",
-                           max_lanes=max_lanes)
+    est = estimate_seconds(plan, workers=workers_eff, per_seed=lanes == 1, max_lanes=lanes)
     when = f"{est / 3600:.1f} h" if est >= 3600 else f"{est / 60:.0f} min"
     lines.append(f"  {plan.n_runs} runs, {plan.env_steps:,} env steps; estimated "
                  f"{when} on this machine with the {backend} backend"
@@ -70,7 +72,7 @@ def sweep(cfg: Sweep) -> int:
 
     if cfg.workers < 1:
         raise ValueError(f"--workers must be >= 1, got {cfg.workers}")
-    if cfg.max_lanes < 1:
+    if cfg.max_lanes is not None and cfg.max_lanes < 1:
         raise ValueError(f"--max-lanes must be >= 1, got {cfg.max_lanes}")
     if cfg.retries < 0:
         raise ValueError(f"--retries must be >= 0, got {cfg.retries}")

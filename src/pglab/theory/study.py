@@ -68,7 +68,7 @@ from pglab.runner.spec import (_NAME, SpecError, _lines, _mapping, _positive_int
                                _unknown, _Where)
 from pglab.theory.methods import EXACT_METHODS, SAMPLED_METHODS
 
-__all__ = ["StepSize", "MethodSpec", "TheoryStudy", "Cell", "parse_theory_study",
+__all__ = ["SpecError", "StepSize", "MethodSpec", "TheoryStudy", "Cell", "parse_theory_study",
            "load_theory_study", "is_theory_spec", "scaled_theory_study", "cells",
            "plan_lines", "estimate_seconds", "run_theory_study", "RESULT_COLUMNS",
            "TRACE_COLUMNS"]
@@ -575,10 +575,10 @@ def entropy_npg_unregularised_iterations(mdp, tau: float, eta: float, eps: float
     if b >= eps:
         return math.inf
     c1 = float(bounds.entropy_npg_c1(mdp, tau, eta))
-    rate = 1 - eta * tau
-    if 3 * c1 <= eps - b or rate <= 0:
+    if 3 * c1 <= eps - b or eta * tau >= 1:
         return 1.0
-    return 1.0 + math.ceil(math.log((eps - b) / (3 * c1)) / math.log(rate))
+    # log1p: ητ is often ~1e-7 here (τ auto is tiny), where log(1 − ητ) loses digits.
+    return 1.0 + math.ceil(math.log((eps - b) / (3 * c1)) / math.log1p(-eta * tau))
 
 
 # Methods whose theorem depends on the run's η (any η > 0 is covered); the others' theorems

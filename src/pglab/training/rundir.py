@@ -90,9 +90,15 @@ class CSVLog:
         if unknown:
             raise ValueError(f"{self.path}: unknown columns {sorted(unknown)}")
         line = ",".join(_format(row.get(c)) for c in self.columns) + "\n"
-        with open(self.path, "a") as f:
-            f.write(line)
-            f.flush()
+        try:
+            with open(self.path, "a") as f:
+                f.write(line)
+                f.flush()
+        except OSError as e:
+            # A torn last line is dropped on resume (truncate_after); say which file.
+            if e.filename is None:
+                raise OSError(e.errno, e.strerror or str(e), str(self.path)) from e
+            raise
 
     def rows(self) -> list[dict[str, str]]:
         with open(self.path, newline="") as f:
