@@ -548,7 +548,9 @@ def _cell_params(method: MethodSpec, mdp, eps: float) -> dict:
     from pglab.theory.methods import default_step_size
 
     g, A = float(mdp.gamma), mdp.num_actions
-    lam_theory = float(bounds.log_barrier_parameters(mdp, eps)[0])
+    # Only log-barrier-pg has a λ; skip the jitted D_∞ solve (and its compile) elsewhere.
+    lam_theory = float(bounds.log_barrier_parameters(mdp, eps)[0]) \
+        if method.name == "log-barrier-pg" else 0.01
     tau = method.tau if method.tau is not None else (1 - g) * eps / (4 * math.log(max(A, 2)))
     lam = method.lam if method.lam is not None else lam_theory
     base = default_step_size(method.name, mdp, tau, lam)

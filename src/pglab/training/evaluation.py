@@ -43,7 +43,7 @@ def evaluate(act: Callable, states: Any, lanes: Sequence[EvalLane], episodes: in
     ep_ret, ep_len = [0.0] * n, [0] * n
     active = [True] * n
     while any(active):
-        actions = np.asarray(act(states, jnp.asarray(np.stack(obs), jnp.float32)))
+        actions = np.asarray(act(states, np.stack(obs).astype(np.float32)))
         for i, lane in enumerate(lanes):
             if not active[i]:
                 continue

@@ -650,12 +650,14 @@ def _train_group(members: list[Member], start: int, env_spec, quiet: bool) -> li
                                   for k in range(g))
                     for i, lane in enumerate(lanes):
                         lane.buffer.sample_packed(g * batch_size, out=packed[i])
-                    batch = jnp.asarray(packed.reshape(n_lanes, g, batch_size, -1))
+                    batch = packed.reshape(n_lanes, g, batch_size, -1)
                     adapt = agent.uses_param_noise and n % agent.adapt_every == 0
                     update_count += g
-                next_obs = jnp.asarray(np.stack([lane.obs for lane in lanes]), jnp.float32)
+                # numpy, not jnp.asarray: jit converts numpy arguments on its C++ path,
+                # while jnp.asarray is an eager op (~100 µs in jax 0.10) — per env step.
+                next_obs = np.stack([lane.obs for lane in lanes]).astype(np.float32)
                 states, action, metrics = progs.step(states, batch, next_obs,
-                                                     jnp.asarray(done_mask), flags,
+                                                     done_mask, flags,
                                                      np.bool_(adapt))
                 pending_action = np.asarray(action)
                 if metrics:

@@ -348,7 +348,9 @@ def _train_group(spec: RunSpec, members: list[tuple[int, Path]], start: int, psp
         for it in range(start // batch, n_iterations):
             keys = states["key"]
             for t in range(cfg.n_steps):
-                obs = jnp.asarray(np.stack([lane.obs for lane in lanes]))
+                # numpy straight into jit: jnp.asarray would be an eager op per step
+                # (~100 µs in jax 0.10, a third of a 1-env step).
+                obs = np.stack([lane.obs for lane in lanes])
                 keys, actions = progs.sample(states["policy"], keys, obs)
                 actions = np.asarray(actions)
                 for i, lane in enumerate(lanes):
