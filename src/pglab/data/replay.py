@@ -79,19 +79,27 @@ class ReplayBuffer:
             if arr.dtype != bool and not np.all((arr == 0) | (arr == 1)):
                 raise ValueError(f"{name} must be boolean (or 0/1), got {value!r}")
             return arr.astype(bool)
-        if not (np.issubdtype(arr.dtype, np.number) or arr.dtype == bool):
+        if arr.dtype.kind not in "biufc":  # numeric or bool (dtype.kind: cheap per step)
             raise ValueError(f"{name} must be numeric, got dtype {arr.dtype}")
         return arr.astype(dtype)
 
     def add(self, obs: Any, action: Any, reward: Any, next_obs: Any, terminated: Any,
             truncated: Any) -> None:
-        """Store one transition: obs, next_obs [obs_dim], action [act_dim], scalars otherwise."""
-        self.add_batch(self._check("obs", obs, (self.obs_dim,), self.dtype)[None],
-                       self._check("action", action, (self.act_dim,), self.dtype)[None],
-                       self._check("reward", reward, (), self.dtype)[None],
-                       self._check("next_obs", next_obs, (self.obs_dim,), self.dtype)[None],
-                       self._check("terminated", terminated, (), bool)[None],
-                       self._check("truncated", truncated, (), bool)[None])
+        """Store one transition: obs, next_obs [obs_dim], action [act_dim], scalars otherwise.
+
+        The loop calls this once per env step, so it validates each field once and writes
+        row ``ptr`` directly (same result as a batch of one)."""
+        vals = (self._check("obs", obs, (self.obs_dim,), self.dtype),
+                self._check("action", action, (self.act_dim,), self.dtype),
+                self._check("reward", reward, (), self.dtype),
+                self._check("next_obs", next_obs, (self.obs_dim,), self.dtype),
+                self._check("terminated", terminated, (), bool),
+                self._check("truncated", truncated, (), bool))
+        i = self.ptr
+        for field, v in zip(_FIELDS, vals):
+            getattr(self, field)[i] = v
+        self.ptr = (i + 1) % self.capacity
+        self.size = min(self.capacity, self.size + 1)
 
     def add_batch(self, obs: Any, action: Any, reward: Any, next_obs: Any, terminated: Any,
                   truncated: Any) -> None:

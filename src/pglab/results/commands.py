@@ -23,6 +23,11 @@ class Report:
 
 
 def report(cfg: Report) -> int:
+    from pglab.results import theory_report
     from pglab.results.report import report_command
 
+    if theory_report.is_theory_sweep(cfg.sweep_dir):
+        out = theory_report.write_theory_report(cfg.sweep_dir, cfg.out)
+        print(f"wrote {out / 'report.md'} and {out / 'report.html'}")
+        return 0
     return report_command(cfg.sweep_dir, cfg.out, cfg.last_k, cfg.smoothing)

@@ -123,11 +123,11 @@ def load_results(sweep_dir: str | os.PathLike, plan: dict) -> tuple[list[dict], 
     return rows, missing
 
 
-def _trace(sweep_dir: Path, method: str, states: int, gamma: float, seed: int,
-           step: str) -> tuple[np.ndarray, np.ndarray] | None:
-    path = sweep_dir / method / f"S={states}" / f"gamma={gamma!r}" / f"seed={seed}" / \
-        "trace.csv"
-    if not path.is_file():
+def _trace(sweep_dir: Path, cell_dir: str | None, step: str
+           ) -> tuple[np.ndarray, np.ndarray] | None:
+    """(iterations, gaps) of one step size's run in a cell's trace.csv, or None."""
+    path = sweep_dir / cell_dir / "trace.csv" if cell_dir else None
+    if path is None or not path.is_file():
         return None
     pts = [(int(r["iteration"]), float(r["gap"])) for r in _read_csv(path)
            if r["step_size"] == step]
@@ -155,6 +155,8 @@ class _Study:
         self.groups: dict[tuple, list[dict]] = defaultdict(list)
         for r in rows:
             self.groups[(r["method"], r["states"], r["gamma"], r["step_size"])].append(r)
+        self.dirs = {(c["method"], int(c["states"]), float(c["gamma"]), c["seed"]): c["dir"]
+                     for c in plan["cells"]}
         self.theorem = {}
         for r in rows:
             self.theorem.setdefault(r["method"], (r["bound"], r["bound_kind"]))
@@ -220,7 +222,8 @@ def _seed_curves(sweep_dir: Path, sw: _Study, method: str, states: int, gamma: f
                  step: str):
     """(t, mean, min, max) of the gap over seeds, on the iterations every seed recorded."""
     traces = [tr for seed in sw.seeds
-              if (tr := _trace(sweep_dir, method, states, gamma, seed, step)) is not None]
+              if (tr := _trace(sweep_dir, sw.dirs.get((method, states, gamma, seed)), step))
+              is not None]
     if not traces:
         return None
     common = traces[0][0]
@@ -245,7 +248,10 @@ def plot_gap_curves(sweep_dir: Path, sw: _Study, states: int, path: Path) -> Pat
                 continue
             t, mean, lo, hi, n = cur
             c = colors[i % len(colors)]
-            ax.loglog(t + 1, mean, color=c, lw=1.6, label=f"{m} [η {b['step_size']}]")
+            # Styles differ too: methods that coincide (softmax-pg and log-barrier-pg at a
+            # tiny λ) stay visible on top of each other.
+            ax.loglog(t + 1, mean, color=c, lw=1.6, ls=("-", "--", "-.", ":")[i % 4],
+                      label=f"{m} [η {b['step_size']}]")
             if n > 1:
                 ax.fill_between(t + 1, lo, hi, color=c, alpha=0.18, lw=0)
             drawn = True
@@ -260,8 +266,8 @@ def plot_gap_curves(sweep_dir: Path, sw: _Study, states: int, path: Path) -> Pat
     if not drawn:
         plt.close(fig)
         return None
-    fig.suptitle(f"Sub-optimality vs iteration at each method's best step size\n(mean over "
-                 f"seeds, band: min–max; runs stop at ε; axis cut at ε/1000)")
+    fig.suptitle("Sub-optimality vs iteration at each method's best step size\n(mean over "
+                 "seeds, band: min–max; runs stop at ε; axis cut at ε/1000)")
     fig.tight_layout()
     return _save(fig, path)
 

@@ -76,6 +76,10 @@ def sweep(cfg: Sweep) -> int:
         raise ValueError(f"--max-lanes must be >= 1, got {cfg.max_lanes}")
     if cfg.retries < 0:
         raise ValueError(f"--retries must be >= 0, got {cfg.retries}")
+    from pglab.theory import study as theory_study
+
+    if theory_study.is_theory_spec(cfg.spec):
+        return _theory_sweep(cfg)
     spec = scaled(load_sweep(cfg.spec), cfg.scale)
     out = cfg.out or default_out(spec.name, cfg.scale)
     plan = expand(spec, out, cfg.scale)
@@ -93,4 +97,29 @@ def sweep(cfg: Sweep) -> int:
         return 1
     console.print(f"sweep complete: {plan.n_runs} runs under {plan.out}; "
                   f"pglab report {plan.out}", highlight=False, soft_wrap=True)
+    return 0
+
+
+def _theory_sweep(cfg: Sweep) -> int:
+    """A `kind: theory` spec: the exact lab's methods × MDPs × γ × step sizes, in process
+    (the runs are vmapped over step sizes; no backend applies)."""
+    from rich.console import Console
+
+    from pglab.theory import study as theory_study
+
+    console = Console(stderr=True)
+    if cfg.backend != "local":
+        console.print(f"note: {cfg.spec} is a theory study; it runs in this process "
+                      f"(--backend {cfg.backend} does not apply)", highlight=False,
+                      soft_wrap=True)
+    study = theory_study.scaled_theory_study(theory_study.load_theory_study(cfg.spec),
+                                             cfg.scale)
+    out = cfg.out or default_out(study.name, cfg.scale)
+    for line in theory_study.plan_lines(study):
+        console.print(line, highlight=False, soft_wrap=True)
+    if cfg.dry_run:
+        return 0
+    theory_study.run_theory_study(study, out, scale=cfg.scale, quiet=cfg.quiet)
+    console.print(f"sweep complete under {out}; pglab report {out}", highlight=False,
+                  soft_wrap=True)
     return 0

@@ -42,6 +42,16 @@ directory (the contract `pglab.results.theory_report` reads)::
 
 Every file is written atomically, so a killed study leaves whole files only and a rerun
 skips the cells whose summary exists.
+
+Columns of results.csv (`RESULT_COLUMNS`): method, states, actions, gamma, seed; step_size
+(the label: ``0.1``, ``default``, ``0.5*default``, ``rule``) and eta (the η it gave; empty
+for ``rule``); tau, lam (entropy-npg, log-barrier-pg only); iterations (updates made);
+iterations_to_eps (the first t with gap ≤ ε, empty if not within T); initial_gap,
+final_gap (at the last iterate), optimal_value V*(ρ); bound (the theorem's name),
+bound_kind (``min``: the theorem bounds min over t' ≤ t of the gap, ``last``: the last
+iterate), bound_iterations (its iterations-to-ε, ``inf`` where it is vacuous),
+bound_applies (whether the theorem is about this run's η and λ), wall_s (the cell's wall
+time, compilation included for the first cell of a program: its runs share one program).
 """
 
 from __future__ import annotations
@@ -49,7 +59,6 @@ from __future__ import annotations
 import csv
 import difflib
 import hashlib
-import io
 import json
 import math
 import re
@@ -177,7 +186,7 @@ def is_theory_spec(path: str | Path) -> bool:
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError:
-        return re.search(r"^kind:\s*['\"]?theory['\"]?\s*(#.*)?$", text, re.M) is not None
+        return re.search(r"^kind:\s*['\"]?theory['\"]?\s*(#.*)?$", text, re.MULTILINE) is not None
     return isinstance(data, dict) and data.get("kind") == "theory"
 
 
@@ -479,10 +488,11 @@ def _when(seconds: float) -> str:
 def plan_lines(study: TheoryStudy) -> list[str]:
     """The plan as printed before a study runs: sizes, methods, runs and an estimate."""
     fam = f"{study.family} MDPs, |A| = {study.actions}"
+    gammas = ", ".join(f"{g:g}" for g in study.gammas)
     lines = [f"theory study {study.name!r} (scale {study.scale:g}): exact methods on {fam}",
-             f"  |S| ∈ {list(study.states)} × γ ∈ [{', '.join(f'{g:g}' for g in study.gammas)}] × seeds "
-             f"{list(study.seeds)}; at most {study.iterations:,} updates per run, stopping "
-             f"at gap ≤ ε = {study.eps:g}"]
+             (f"  |S| ∈ {list(study.states)} × γ ∈ [{gammas}] × seeds {list(study.seeds)}; "
+              f"at most {study.iterations:,} updates per run, stopping at gap ≤ ε = "
+              f"{study.eps:g}")]
     for m in study.methods:
         extra = ""
         if m.name == "entropy-npg":
@@ -647,7 +657,7 @@ def run_cell(study: TheoryStudy, cell: Cell) -> tuple[list[dict], list[dict]]:
     done = np.asarray(tr.iterations)
     grid = log_grid(study.iterations)
     rows, trace, memo = [], [], {}
-    for i, (step, eta) in enumerate(zip(method.step_sizes, p["etas"])):
+    for i, (step, eta) in enumerate(zip(method.step_sizes, p["etas"], strict=True)):
         n = int(done[i])
         key = eta if cell.method in ETA_BOUNDS else None
         if key not in memo:
@@ -680,12 +690,8 @@ def _read_rows(path: Path) -> list[dict]:
         return list(csv.DictReader(f))
 
 
-def _rows_csv(rows: list[dict], columns) -> str:
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=list(columns), lineterminator="\n")
-    w.writeheader()
-    w.writerows(rows)
-    return buf.getvalue()
+def _in_plan_order(todo: list[Cell], results: dict[str, list[dict]]) -> list[dict]:
+    return [r for c in todo for r in results.get(c.id, [])]
 
 
 def _resolve_scale(study: TheoryStudy, scale: float) -> TheoryStudy:
@@ -703,6 +709,10 @@ def _resolve_scale(study: TheoryStudy, scale: float) -> TheoryStudy:
 def run_theory_study(study: TheoryStudy, out_dir: str | Path, scale: float = 1.0,
                      quiet: bool = False) -> Path:
     """Run every unfinished cell of ``study`` into ``out_dir``; returns ``out_dir``.
+
+    ``scale`` is the --scale the CLI was given: pass the study already shrunk by
+    `scaled_theory_study` (the scale it records wins; the same value again is fine) or the
+    full study, which is then shrunk here. plan.json records the scale either way.
 
     Prints the plan (`plan_lines`) and a progress bar on stderr unless ``quiet``. Claims the
     directory first (`claim_dir`: a directory of another study is refused with `SpecError`),
@@ -733,15 +743,13 @@ def run_theory_study(study: TheoryStudy, out_dir: str | Path, scale: float = 1.0
             rows, trace = run_cell(study, c)
             # Trace first, summary last: a cell is done exactly when its summary exists.
             write_csv(trace, out / c.id / "trace.csv")
-            atomic_write(out / c.id / "summary.csv", _rows_csv(rows, RESULT_COLUMNS))
+            write_csv([{k: r[k] for k in RESULT_COLUMNS} for r in rows],
+                      out / c.id / "summary.csv")
             results[c.id] = _read_rows(out / c.id / "summary.csv")
-            atomic_write(out / "results.csv", _rows_csv(
-                [r for cc in todo if cc.id in results for r in results[cc.id]],
-                RESULT_COLUMNS))
+            write_csv(_in_plan_order(todo, results), out / "results.csv")
             update(len(results), len(todo))
     # Once more at the end: a study killed between a summary and results.csv resumes here.
-    atomic_write(out / "results.csv", _rows_csv(
-        [r for cc in todo for r in results.get(cc.id, [])], RESULT_COLUMNS))
+    write_csv(_in_plan_order(todo, results), out / "results.csv")
     if not quiet:
         ran = len(todo) - skipped
         print(f"theory study complete: {ran} cells run, {skipped} already done, in "
