@@ -26,6 +26,15 @@ def _rms_state(rms: RunningMeanStd) -> dict:
             "count": float(rms.count)}
 
 
+def _update(rms: RunningMeanStd, x: np.ndarray) -> None:
+    """``rms.update(x)``; one row's moments are the row and 0, so a 1-env loop skips the
+    np.mean/np.var calls (≈ 20 µs per env step here) with the same result."""
+    if x.shape[0] == 1:
+        rms.update_from_moments(x[0], np.zeros_like(x[0]), 1)
+    else:
+        rms.update(x)
+
+
 def _load_rms(rms: RunningMeanStd, d: dict) -> None:
     rms.mean = np.asarray(d["mean"], np.float64)
     rms.var = np.asarray(d["var"], np.float64)
@@ -42,7 +51,7 @@ class ObsNormalizer:
     def update(self, obs: np.ndarray) -> None:
         """Add a batch [B, o] of raw observations to the moments."""
         if self.enabled:
-            self.rms.update(np.asarray(obs, np.float64))
+            _update(self.rms, np.asarray(obs, np.float64))
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         if not self.enabled:
@@ -70,7 +79,7 @@ class RewardScaler:
         if not self.enabled:
             return np.asarray(reward, np.float32)
         self.ret = self.ret * self.gamma + np.asarray(reward, np.float64)
-        self.rms.update(self.ret)
+        _update(self.rms, self.ret)
         scaled = np.clip(reward / np.sqrt(self.rms.var + _EPS), -self.clip, self.clip)
         self.ret[np.asarray(done, bool)] = 0.0
         return scaled.astype(np.float32)
