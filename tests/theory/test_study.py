@@ -1,11 +1,16 @@
 """Theory studies: the spec's errors, --scale, the runner's numbers, resume, and the report.
 
 One tiny study (|S| = 5, |A| = 3 like conftest's `mdp`, so compiled evaluation code is
-shared; 3 methods, T = 60) runs once per test process and is shared by the tests below.
+shared; 3 methods, T = 60) runs once per test session and is shared by the tests below.
 """
 
 import csv
+import json
+import fcntl
 import math
+import os
+import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,9 +20,16 @@ from pglab.runner.spec import SpecError
 from pglab.theory.driver import iterations_to_eps, run
 from pglab.theory.experiments import build_mdp
 from pglab.theory.methods import default_step_size
-from pglab.theory.study import (cells, is_theory_spec, load_theory_study, n_runs,
-                                parse_theory_study, plan_lines, run_theory_study,
-                                scaled_theory_study)
+from pglab.theory.study import (
+    cells,
+    is_theory_spec,
+    load_theory_study,
+    n_runs,
+    parse_theory_study,
+    plan_lines,
+    run_theory_study,
+    scaled_theory_study,
+)
 
 TINY = """\
 kind: theory
@@ -40,10 +52,19 @@ def _rows(path):
         return list(csv.DictReader(f))
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")
 def study_dir(tmp_path_factory):
-    out = tmp_path_factory.mktemp("study") / "tiny"
-    run_theory_study(parse_theory_study(TINY, "tiny.yaml"), out, quiet=True)
+    """The tiny study, run once per test session: under `pytest -n 2` the first worker runs
+    it under a file lock and the other reuses it (compiling its programs is most of this
+    file's time). Tests only read it; the one that resumes a study works on a copy."""
+    root = tmp_path_factory.getbasetemp()
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        root = root.parent  # this session's directory, shared by its workers
+    out = root / "theory_study_tiny"
+    with open(root / "theory_study_tiny.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not (out / "results.csv").exists():
+            run_theory_study(parse_theory_study(TINY, "tiny.yaml"), out, quiet=True)
     return out
 
 
@@ -148,7 +169,8 @@ def test_runner_matches_a_direct_driver_run(study_dir):
                                           "Cen Thm 1 + entropy bonus"}
 
 
-def test_rerun_skips_finished_cells_and_resumes_a_killed_one(study_dir):
+def test_rerun_skips_finished_cells_and_resumes_a_killed_one(study_dir, tmp_path):
+    study_dir = Path(shutil.copytree(study_dir, tmp_path / "copy"))
     st = parse_theory_study(TINY, "tiny.yaml")
     summaries = {c.id: study_dir / c.id / "summary.csv" for c in cells(st)}
     before = {k: p.stat().st_mtime_ns for k, p in summaries.items()}
@@ -198,3 +220,22 @@ def test_report_writes_md_html_pngs_and_csvs(study_dir, tmp_path):
     assert np.isfinite([float(r["bound_iterations"]) for r in table]).all()
     with pytest.raises(ValueError, match="no plan.json"):
         write_theory_report(tmp_path)
+
+
+def test_pglab_sweep_and_report_dispatch_on_kind_theory(tmp_path, capsys):
+    """`pglab sweep` runs a `kind: theory` spec with the theory runner (dry run prints its
+    plan and writes nothing), and `pglab report` on its directory writes the theory report."""
+    from pglab.cli import main
+    from pglab.runner.spec import is_theory_spec
+
+    spec = tmp_path / "tiny.yaml"
+    spec.write_text(TINY.replace("iterations: 60", "iterations: 20"))
+    assert is_theory_spec(spec) and not is_theory_spec(tmp_path / "missing.yaml")
+    out = tmp_path / "sweep"
+    assert main(["sweep", str(spec), "--out", str(out), "--dry-run"]) == 0
+    assert not out.exists() and "tiny" in capsys.readouterr().err
+    assert main(["sweep", str(spec), "--out", str(out), "--quiet"]) == 0
+    assert json.loads((out / "plan.json").read_text())["kind"] == "theory"
+    assert main(["report", str(out)]) == 0
+    html = (out / "report" / "report.html").read_text()
+    assert "data:image/png;base64" in html and (out / "report" / "report.md").exists()

@@ -76,9 +76,9 @@ def sweep(cfg: Sweep) -> int:
         raise ValueError(f"--max-lanes must be >= 1, got {cfg.max_lanes}")
     if cfg.retries < 0:
         raise ValueError(f"--retries must be >= 0, got {cfg.retries}")
-    from pglab.theory import study as theory_study
+    from pglab.runner.spec import is_theory_spec
 
-    if theory_study.is_theory_spec(cfg.spec):
+    if is_theory_spec(cfg.spec):  # before anything imports pglab.theory (float64 mode)
         return _theory_sweep(cfg)
     spec = scaled(load_sweep(cfg.spec), cfg.scale)
     out = cfg.out or default_out(spec.name, cfg.scale)
@@ -115,9 +115,9 @@ def _theory_sweep(cfg: Sweep) -> int:
     study = theory_study.scaled_theory_study(theory_study.load_theory_study(cfg.spec),
                                              cfg.scale)
     out = cfg.out or default_out(study.name, cfg.scale)
-    for line in theory_study.plan_lines(study):
-        console.print(line, highlight=False, soft_wrap=True)
     if cfg.dry_run:
+        for line in theory_study.plan_lines(study):
+            console.print(line, highlight=False, soft_wrap=True)
         return 0
     theory_study.run_theory_study(study, out, scale=cfg.scale, quiet=cfg.quiet)
     console.print(f"sweep complete under {out}; pglab report {out}", highlight=False,

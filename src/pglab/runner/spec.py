@@ -34,7 +34,7 @@ from typing import Any
 import yaml
 
 __all__ = ["SpecError", "ConfigSpec", "SweepSpec", "load_sweep", "parse_sweep", "grid_points",
-           "grid_name", "scaled"]
+           "grid_name", "scaled", "is_theory_spec"]
 
 TOP_KEYS = ("name", "envs", "seeds", "steps", "evaluation", "settings", "configs")
 CONFIG_KEYS = ("algo", "preset", "settings", "grid", "summary")
@@ -129,6 +129,26 @@ def _positive_int(where: _Where, path: tuple, value: Any) -> int:
     if isinstance(value, bool) or not isinstance(value, int) or value < 1:
         raise where.error(path, f"must be a positive integer, got {value!r}")
     return value
+
+
+def is_theory_spec(path: str | Path) -> bool:
+    """Whether the YAML file at ``path`` says ``kind: theory`` at its top level.
+
+    Never raises: an unreadable file is not a theory spec, and a file that is not valid YAML
+    is one if a top-level ``kind: theory`` line is in it (so its parse error comes from this
+    module's parser, with its line number, not from the deep-RL spec parser). It lives here,
+    not in `pglab.theory.study`, because importing `pglab.theory` turns on jax's float64
+    mode, which a deep-RL sweep in the same process must not get.
+    """
+    try:
+        text = Path(path).read_text()
+    except (OSError, UnicodeDecodeError):
+        return False
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError:
+        return re.search(r"^kind:\s*['\"]?theory['\"]?\s*(#.*)?$", text, re.MULTILINE) is not None
+    return isinstance(data, dict) and data.get("kind") == "theory"
 
 
 def load_sweep(path: str | Path) -> SweepSpec:

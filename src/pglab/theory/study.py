@@ -73,13 +73,14 @@ import numpy as np
 import yaml
 
 from pglab.io import atomic_write, write_csv
-from pglab.runner.spec import (_NAME, SpecError, _lines, _mapping, _positive_int, _thin,
+from pglab.runner.spec import (_NAME, SpecError, _lines, is_theory_spec, _mapping, _positive_int, _thin,
                                _unknown, _Where)
 from pglab.theory.methods import EXACT_METHODS, SAMPLED_METHODS
 
 __all__ = ["SpecError", "StepSize", "MethodSpec", "TheoryStudy", "Cell", "parse_theory_study",
            "load_theory_study", "is_theory_spec", "scaled_theory_study", "cells",
-           "plan_lines", "estimate_seconds", "run_theory_study", "RESULT_COLUMNS",
+           "n_runs", "plan_lines", "estimate_seconds", "run_theory_study", "claim_dir",
+           "entropy_npg_unregularised_iterations", "RESULT_COLUMNS",
            "TRACE_COLUMNS"]
 
 TOP_KEYS = ("kind", "name", "iterations", "eps", "mdp", "states", "gammas", "seeds",
@@ -169,25 +170,6 @@ class TheoryStudy:
     def study_id(self) -> str:
         blob = json.dumps({"name": self.name, **self.canonical()}, sort_keys=True)
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
-
-
-def is_theory_spec(path: str | Path) -> bool:
-    """Whether the YAML file at ``path`` says ``kind: theory`` at its top level.
-
-    Never raises: an unreadable file is not a theory spec, and a file that is not valid YAML
-    is one if a top-level ``kind: theory`` line is in it (so its parse error comes from this
-    module's parser, with its line number, not from the deep-RL spec parser). Note that
-    importing this module imports `pglab.theory`, which turns on jax's float64 mode.
-    """
-    try:
-        text = Path(path).read_text()
-    except (OSError, UnicodeDecodeError):
-        return False
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError:
-        return re.search(r"^kind:\s*['\"]?theory['\"]?\s*(#.*)?$", text, re.MULTILINE) is not None
-    return isinstance(data, dict) and data.get("kind") == "theory"
 
 
 def load_theory_study(path: str | Path) -> TheoryStudy:

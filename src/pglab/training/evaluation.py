@@ -10,7 +10,6 @@ from __future__ import annotations
 
 from typing import Any, Callable, Protocol, Sequence
 
-import jax.numpy as jnp
 import numpy as np
 
 __all__ = ["EvalLane", "evaluate"]
