@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test benchmark bench-peers benchmark-offpolicy benchmark-onpolicy clean
+.PHONY: demo test benchmark bench-peers benchmark-offpolicy benchmark-onpolicy benchmark-sweeps clean
 
 $(BIN)/python:
 	$(shell command -v $(PYTHON) >/dev/null 2>&1 && echo $(PYTHON) || echo python3) -m venv $(VENV)
@@ -34,6 +34,10 @@ $(BENCH)/.installed: benchmarks/requirements-peers.txt
 	touch $@
 
 bench-peers: $(BENCH)/.installed
+
+# Sweep backends side by side on a slice of the TD3-ALD study (no peer needed).
+benchmark-sweeps: $(STAMP)
+	$(BIN)/python benchmarks/sweep_speed.py --repeats 2
 
 benchmark-offpolicy: $(STAMP) $(BENCH)/.installed
 	$(BIN)/python benchmarks/offpolicy_speed.py --torch-threads 0,1

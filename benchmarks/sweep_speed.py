@@ -1,6 +1,6 @@
 """Sweep backends side by side: one reduced slice of the TD3-ALD study on every backend setup.
 
-    .venv/bin/python benchmarks/sweep_speed.py [--scale 0.005] [--configs c,d] [--env Hopper-v5]
+    .venv/bin/python benchmarks/sweep_speed.py [--scale 0.005] [--configs d] [--env Hopper-v5]
                                                [--repeats 2]
 
 The slice is ``studies/td3_ald.yaml`` restricted to ``--configs`` on ``--env`` and shrunk
@@ -13,11 +13,11 @@ alternating order, ``--repeats`` times:
 * ``local-seeds``: one process, a batch per grid point (its seeds only, ``--max-lanes`` =
   seeds): the multi-seed path without grid batching;
 * ``process``: ``--workers 2`` processes, one run per task (``--max-lanes 1``);
-* ``process-batched``: ``--workers 2`` processes, batches of ``--max-lanes 8``.
+* ``process-batched``: ``--workers 2`` processes, batches of ``--max-lanes 4``.
 
 It prints each setup's median wall time, env steps per second and the ratio to
 ``process``; then what the full study would cost (env steps, core-hours) at the measured
-per-core rate of the best setup. Results go to benchmarks/RESULTS.md by hand, with this
+per-core rate of the setup with the best rate per core used. Results go to benchmarks/RESULTS.md by hand, with this
 command.
 """
 
@@ -42,7 +42,7 @@ SETUPS = {
     "local": ["--backend", "local", "--max-lanes", "16"],
     "local-seeds": ["--backend", "local", "--max-lanes", "{seeds}"],
     "process": ["--backend", "process", "--workers", "2", "--max-lanes", "1"],
-    "process-batched": ["--backend", "process", "--workers", "2", "--max-lanes", "8"],
+    "process-batched": ["--backend", "process", "--workers", "2", "--max-lanes", "4"],
 }
 
 
@@ -72,7 +72,7 @@ def run_setup(name: str, spec_path: Path, scale: float, seeds: int, scratch: Pat
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--scale", type=float, default=0.005)
-    ap.add_argument("--configs", default="c,d")
+    ap.add_argument("--configs", default="d")
     ap.add_argument("--env", default="Hopper-v5")
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--setups", default=",".join(SETUPS))
@@ -105,9 +105,12 @@ def main() -> None:
         rate = plan.env_steps / med[s]
         ratio = f"{ref / med[s]:.2f}×" if ref else "–"
         print(f"{s:16s} {med[s]:9.1f} {rate:13,.0f} {ratio:>12s}")
-    best = min(med, key=med.get)
-    cores = 2 if best.startswith("process") else 1
-    per_core = plan.env_steps / med[best] / cores
+    # The cost of a full run is about CPU time: the setup with the best rate per core used.
+    per_core_of = {s: plan.env_steps / med[s] / (2 if s.startswith("process") else 1)
+                   for s in setups}
+    best = max(per_core_of, key=per_core_of.get)
+    per_core = per_core_of[best]
+    print("per core used: " + ", ".join(f"{s} {r:,.0f}" for s, r in per_core_of.items()))
     full = expand(load_sweep(ROOT / "studies" / "td3_ald.yaml"), "unused")
     core_h = full.env_steps / per_core / 3600
     print(f"\nfull study: {full.n_runs:,} runs, {full.env_steps:,} env steps; at {best}'s "

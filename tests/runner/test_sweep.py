@@ -187,16 +187,30 @@ def test_process_backend_retries_a_killed_worker(tmp_path):
 
 
 @pytest.mark.slow
-def test_ray_backend_runs_the_same_spec(tmp_path):
+def test_ray_backend_runs_the_shipped_study(tmp_path):
+    """studies/td3_ald.yaml on Ray: configuration (d) on Hopper-v5 at scale 0.0002 (400
+    steps, its 2 × 2 grid, 2 seeds), in batches of 4 lanes: two Ray tasks side by side."""
+    import dataclasses
+
     pytest.importorskip("ray", reason="the ray extra (pip install 'pglab[ray]') is in [dev]")
-    out = tmp_path / "sweep"
-    plan = expand(parse_sweep(SMALL, "small.yaml"), out)
+    from pglab.runner import load_sweep, scaled
+
+    root = Path(__file__).resolve().parents[2]
+    full = expand(scaled(load_sweep(root / "studies" / "td3_ald.yaml"), 0.0002),
+                  tmp_path / "sweep", 0.0002)
+    plan = dataclasses.replace(full, groups=tuple(
+        g for g in full.groups if g.config == "d" and g.env == "Hopper-v5"))
+    assert plan.n_runs == 8 and plan.groups[0].spec.loop.steps == 400
     write_plan(plan)
     import ray
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
-        status = run_plan(plan, "ray", quiet=True)
+        status = run_plan(plan, "ray", quiet=True, max_lanes=4)
     finally:
         ray.shutdown()
-    assert not status.failed
-    complete(out, n_runs=2)
+    assert not status.failed and len(status.tasks) == 2
+    for g in plan.groups:
+        for d in g.run_dirs:
+            assert (d / "done.json").exists()
+            ev = [r["step"] for r in rows(d / "eval.csv")]
+            assert ev == [str(s) for s in range(0, 401, 40)], d
