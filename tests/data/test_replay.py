@@ -146,3 +146,24 @@ def test_bad_shapes_raise():
             ReplayBuffer(**kw)
     with pytest.raises(ValueError, match="dtype"):
         ReplayBuffer(1, 1, dtype=np.int32)
+
+
+def test_sample_packed_is_the_same_draw_as_sample(tmp_path):
+    """The packed minibatch (obs | action | reward | next_obs | terminated) holds exactly the
+    rows `sample` draws with the same generator state, also after the ring wrapped, after
+    add_batch and after a save/load round trip."""
+    rb = ReplayBuffer(3, 2, capacity=8, seed=7)
+    _fill(rb, 11)
+    obs, act, rew, nxt, term, trunc = (np.stack(x) for x in zip(
+        *[_transition(i) for i in range(11, 14)]))
+    rb.add_batch(obs, act, rew, nxt, term, trunc)
+    rb.save(tmp_path / "rb.npz")
+    for buf in (rb, ReplayBuffer.load(tmp_path / "rb.npz")):
+        state = buf.rng.bit_generator.state
+        s = buf.sample(32)
+        buf.rng.bit_generator.state = state
+        p = buf.sample_packed(32)
+        expected = np.concatenate([s["obs"], s["action"], s["reward"][:, None], s["next_obs"],
+                                   s["terminated"][:, None].astype(np.float32)], axis=1)
+        np.testing.assert_array_equal(p, expected)
+        assert set(s["reward"].tolist()) <= set(range(6, 14))

@@ -20,7 +20,7 @@ from __future__ import annotations
 import io
 import os
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -58,10 +58,15 @@ class ReplayBuffer:
             raise ValueError(f"dtype must be a floating dtype, got {self.dtype}")
         self.obs_dim, self.act_dim, self.capacity = int(obs_dim), int(act_dim), int(capacity)
         # np.zeros is lazily committed by the OS, so a large unused capacity costs little.
-        self.obs = np.zeros((self.capacity, self.obs_dim), self.dtype)
-        self.action = np.zeros((self.capacity, self.act_dim), self.dtype)
-        self.reward = np.zeros((self.capacity,), self.dtype)
-        self.next_obs = np.zeros((self.capacity, self.obs_dim), self.dtype)
+        # The float fields are column views of one row-major array laid out as
+        # `sample_packed` returns it (obs | action | reward | next_obs | terminated), so a
+        # minibatch is one row gather; terminated is also kept as bool for `sample`.
+        o, a = self.obs_dim, self.act_dim
+        self._rows = np.zeros((self.capacity, self.packed_width()), self.dtype)
+        self.obs = self._rows[:, :o]
+        self.action = self._rows[:, o:o + a]
+        self.reward = self._rows[:, o + a]
+        self.next_obs = self._rows[:, o + a + 1:2 * o + a + 1]
         self.terminated = np.zeros((self.capacity,), bool)
         self.truncated = np.zeros((self.capacity,), bool)
         self.ptr = 0   # next slot to write
@@ -96,8 +101,7 @@ class ReplayBuffer:
                 self._check("terminated", terminated, (), bool),
                 self._check("truncated", truncated, (), bool))
         i = self.ptr
-        for field, v in zip(_FIELDS, vals):
-            getattr(self, field)[i] = v
+        self._write(i, vals)
         self.ptr = (i + 1) % self.capacity
         self.size = min(self.capacity, self.size + 1)
 
@@ -125,10 +129,15 @@ class ReplayBuffer:
         skip = max(0, n - self.capacity)
         start = (self.ptr + skip) % self.capacity
         idx = (start + np.arange(n - skip)) % self.capacity
-        for field, v in zip(_FIELDS, vals):
-            getattr(self, field)[idx] = v[skip:]
+        self._write(idx, [v[skip:] for v in vals])
         self.ptr = (self.ptr + n) % self.capacity
         self.size = min(self.capacity, self.size + n)
+
+    def _write(self, idx: Any, vals: Sequence[np.ndarray]) -> None:
+        """Store validated field values (in `_FIELDS` order) at rows ``idx``."""
+        for field, v in zip(_FIELDS, vals):
+            getattr(self, field)[idx] = v
+        self._rows[idx, -1] = vals[4]  # terminated, as the packed column
 
     def sample(self, batch_size: int) -> dict[str, np.ndarray]:
         """Uniform sample with replacement from the filled part, using the buffer's generator.
@@ -160,14 +169,9 @@ class ReplayBuffer:
         if self.size == 0:
             raise ValueError("cannot sample from an empty replay buffer")
         idx = self.rng.integers(0, self.size, size=int(batch_size))
-        o, a = self.obs_dim, self.act_dim
         if out is None:
             out = np.empty((int(batch_size), self.packed_width()), self.dtype)
-        np.take(self.obs, idx, axis=0, out=out[:, :o])
-        np.take(self.action, idx, axis=0, out=out[:, o:o + a])
-        out[:, o + a] = self.reward[idx]
-        np.take(self.next_obs, idx, axis=0, out=out[:, o + a + 1:2 * o + a + 1])
-        out[:, -1] = self.terminated[idx]
+        np.take(self._rows, idx, axis=0, out=out)
         return out
 
     def save(self, path: str | os.PathLike) -> Path:
@@ -211,7 +215,7 @@ class ReplayBuffer:
                 if data[field].shape != expected[field]:
                     raise ValueError(f"{path}: {field} has shape {data[field].shape}, "
                                      f"expected {expected[field]}")
-                getattr(rb, field)[:size] = data[field]
+            rb._write(slice(0, size), [data[field] for field in _FIELDS])
             rb.ptr, rb.size = ptr, size
             rb.rng = rng_from_json(z["rng_state"][()])
         return rb
