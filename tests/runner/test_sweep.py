@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from pglab.cli import main
-from pglab.runner import expand, parse_sweep, run_plan, write_plan
+from pglab.runner import expand, run_plan, write_plan
 
 SPEC = """\
 name: tiny

@@ -123,14 +123,9 @@ def scaled_warmup(loop: Any, scale: float) -> Any:
 def write_plan(plan: Plan) -> None:
     """Claim ``plan.out`` for this plan: write plan.json and sweep.yaml, or check that the
     ones there describe the same runs (a different spec at the same path is refused)."""
-    path = plan.out / "plan.json"
     new = plan.to_json()
-    if path.exists():
-        try:
-            old = json.loads(path.read_text())
-        except (OSError, json.JSONDecodeError) as e:
-            raise SpecError(f"{path}: unreadable plan ({e}); move it away or choose another "
-                            f"--out") from None
+    old = read_plan(plan.out)
+    if old is not None:
         old_ids = {r["id"] for r in old.get("runs", [])}
         new_ids = {r["id"] for r in new["runs"]}
         if old_ids != new_ids or old.get("name") != new["name"]:
@@ -141,12 +136,31 @@ def write_plan(plan: Plan) -> None:
                 f"{extra} of this spec's runs are not in it; finished runs are kept — "
                 f"choose another --out, or rerun with the spec and --scale it was made with")
         return
-    if plan.out.exists() and any(plan.out.iterdir()):
-        raise SpecError(f"{plan.out} exists and is not a sweep directory (no plan.json); "
+    create_sweep_dir(plan.out, plan.sweep.text, new)
+
+
+def read_plan(out: Path) -> dict | None:
+    """``out/plan.json``, or None where there is none; an unreadable one is a `SpecError`."""
+    path = Path(out) / "plan.json"
+    if not path.exists():
+        return None
+    try:
+        return json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise SpecError(f"{path}: unreadable plan ({e}); move it away or choose another "
+                        f"--out") from None
+
+
+def create_sweep_dir(out: Path, spec_text: str, plan_json: dict) -> None:
+    """Make ``out`` a sweep directory (sweep.yaml, then plan.json); one holding anything
+    else is refused, so nothing of it is touched."""
+    out = Path(out)
+    if out.exists() and any(out.iterdir()):
+        raise SpecError(f"{out} exists and is not a sweep directory (no plan.json); "
                         f"choose an empty or new --out")
-    plan.out.mkdir(parents=True, exist_ok=True)
-    atomic_write(plan.out / "sweep.yaml", plan.sweep.text)
-    atomic_write(path, json.dumps(new, indent=2) + "\n")
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write(out / "sweep.yaml", spec_text)
+    atomic_write(out / "plan.json", json.dumps(plan_json, indent=2) + "\n")
 
 
 # Per-seed env steps per second measured on this project's 2-core machine (benchmarks/

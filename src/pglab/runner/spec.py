@@ -161,8 +161,9 @@ def load_sweep(path: str | Path) -> SweepSpec:
     return parse_sweep(text, str(path))
 
 
-def parse_sweep(text: str, source: str = "<string>") -> SweepSpec:
-    """Parse and validate a sweep spec; raises `SpecError` naming the line and key."""
+def load_yaml(text: str, source: str, top_keys) -> tuple[dict, _Where]:
+    """``yaml.safe_load`` of a spec's top-level mapping (keys checked against ``top_keys``)
+    and the line of every key, for errors that name the line; bad YAML is a `SpecError`."""
     try:
         node = yaml.compose(text)
         data = yaml.safe_load(text)
@@ -171,7 +172,12 @@ def parse_sweep(text: str, source: str = "<string>") -> SweepSpec:
         where = f"{source}:{mark.line + 1}" if mark else source
         raise SpecError(f"{where}: invalid YAML: {getattr(e, 'problem', e)}") from None
     where = _Where(source, _lines(node) if node is not None else {})
-    data = _mapping(where, (), data, TOP_KEYS)
+    return _mapping(where, (), data, top_keys), where
+
+
+def parse_sweep(text: str, source: str = "<string>") -> SweepSpec:
+    """Parse and validate a sweep spec; raises `SpecError` naming the line and key."""
+    data, where = load_yaml(text, source, TOP_KEYS)
     if "configs" not in data:
         raise where.error(("configs",), "missing: the sweep needs at least one configuration")
     if "envs" not in data:

@@ -70,11 +70,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
-from pglab.io import atomic_write, write_csv
-from pglab.runner.spec import (_NAME, SpecError, _lines, is_theory_spec, _mapping, _positive_int, _thin,
-                               _unknown, _Where)
+from pglab.io import write_csv
+from pglab.runner.plan import create_sweep_dir, read_plan
+from pglab.runner.spec import (_NAME, SpecError, _mapping, _positive_int, _thin, _unknown,
+                               _Where, is_theory_spec, load_yaml)
 from pglab.theory.methods import EXACT_METHODS, SAMPLED_METHODS
 
 __all__ = ["SpecError", "StepSize", "MethodSpec", "TheoryStudy", "Cell", "parse_theory_study",
@@ -329,15 +329,7 @@ def _check_entropy_steps(where: _Where, path: tuple, spec: MethodSpec, study: di
 
 def parse_theory_study(text: str, source: str = "<string>") -> TheoryStudy:
     """Parse and validate a theory study; raises `SpecError` naming the file, line and key."""
-    try:
-        node = yaml.compose(text)
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as e:
-        mark = getattr(e, "problem_mark", None)
-        where = f"{source}:{mark.line + 1}" if mark else source
-        raise SpecError(f"{where}: invalid YAML: {getattr(e, 'problem', e)}") from None
-    where = _Where(source, _lines(node) if node is not None else {})
-    data = _mapping(where, (), data, TOP_KEYS)
+    data, where = load_yaml(text, source, TOP_KEYS)
     if data.get("kind") != "theory":
         raise where.error(("kind",), f"a theory study says 'kind: theory', got "
                                      f"{data.get('kind')!r}")
@@ -504,13 +496,8 @@ def plan_json(study: TheoryStudy) -> dict:
 def claim_dir(study: TheoryStudy, out: Path) -> None:
     """Write plan.json and sweep.yaml into ``out``, or check that the ones there are this
     study's (another study, or another scale of it, is refused: its cells would mix)."""
-    path = out / "plan.json"
-    if path.exists():
-        try:
-            old = json.loads(path.read_text())
-        except (OSError, json.JSONDecodeError) as e:
-            raise SpecError(f"{path}: unreadable plan ({e}); move it away or choose another "
-                            f"--out") from None
+    old = read_plan(out)
+    if old is not None:
         if old.get("kind") != "theory":
             raise SpecError(f"{out} holds a {old.get('kind', 'non-theory')!r} sweep "
                             f"({old.get('name')!r}), not a theory study; choose another --out")
@@ -521,12 +508,7 @@ def claim_dir(study: TheoryStudy, out: Path) -> None:
                 f"{study.scale:g}; its finished cells are kept — choose another --out, or "
                 f"rerun with the spec and --scale it was made with")
         return
-    if out.exists() and any(out.iterdir()):
-        raise SpecError(f"{out} exists and is not a sweep directory (no plan.json); choose an "
-                        f"empty or new --out")
-    out.mkdir(parents=True, exist_ok=True)
-    atomic_write(out / "sweep.yaml", study.text)
-    atomic_write(path, json.dumps(plan_json(study), indent=2) + "\n")
+    create_sweep_dir(out, study.text, plan_json(study))
 
 
 # ---------------------------------------------------------------------------------------
