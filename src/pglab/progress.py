@@ -55,9 +55,15 @@ def training_progress(description: str, total: int, start: int = 0, quiet: bool 
     with progress:
         task = progress.add_task(description, total=total, completed=start, rate="", info="")
         last = [start, time.perf_counter()]
+        drawn = [0.0]
 
         def update(done: int, **fields: str) -> None:
             now = time.perf_counter()
+            # Loops call this every env step; rich's update costs ~10 µs, so only a few
+            # calls per second reach it (the bar refreshes at 10 Hz anyway).
+            if now - drawn[0] < 0.1 and done < total:
+                return
+            drawn[0] = now
             rate = None
             if now - last[1] >= 1.0:
                 rate = f"{(done - last[0]) / (now - last[1]):,.0f} steps/s"
