@@ -16,11 +16,11 @@ are seeded with ``seed + eval_seed_offset`` at each evaluation, with the noisele
 from __future__ import annotations
 
 import collections
+import dataclasses
 import functools
 import json
 import math
 import time
-import dataclasses
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
