@@ -20,7 +20,8 @@ class Sweep:
     scale: float = 1.0
     """Shrink steps, evaluation, seeds and grids by this factor in (0, 1] (rule in the README)."""
     backend: Literal["local", "process", "ray"] = "local"
-    """local: in this process, seeds together; process: one run per worker; ray: Ray tasks."""
+    """local: in this process, a configuration's grid points and seeds batched together;
+    process: a pool of worker processes; ray: Ray tasks (see --max-lanes)."""
     workers: int = 2
     """Worker processes of the process backend."""
     max_lanes: int | None = None

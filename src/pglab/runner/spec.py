@@ -151,14 +151,17 @@ def is_theory_spec(path: str | Path) -> bool:
     return isinstance(data, dict) and data.get("kind") == "theory"
 
 
+def read_spec_text(path: str | Path, what: str = "sweep spec") -> str:
+    """A spec file's text; an unreadable file is a `SpecError` naming it."""
+    try:
+        return Path(path).read_text()
+    except OSError as e:
+        raise SpecError(f"{path}: cannot read the {what} ({e.strerror})") from None
+
+
 def load_sweep(path: str | Path) -> SweepSpec:
     """Read and validate a sweep spec file."""
-    path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as e:
-        raise SpecError(f"{path}: cannot read the sweep spec ({e.strerror})") from None
-    return parse_sweep(text, str(path))
+    return parse_sweep(read_spec_text(path), str(path))
 
 
 def load_yaml(text: str, source: str, top_keys) -> tuple[dict, _Where]:

@@ -74,7 +74,7 @@ import numpy as np
 from pglab.io import write_csv
 from pglab.runner.plan import create_sweep_dir, read_plan
 from pglab.runner.spec import (_NAME, SpecError, _mapping, _positive_int, _thin, _unknown,
-                               _Where, is_theory_spec, load_yaml)
+                               _Where, is_theory_spec, load_yaml, read_spec_text)
 from pglab.theory.methods import EXACT_METHODS, SAMPLED_METHODS
 
 __all__ = ["SpecError", "StepSize", "MethodSpec", "TheoryStudy", "Cell", "parse_theory_study",
@@ -174,12 +174,7 @@ class TheoryStudy:
 
 def load_theory_study(path: str | Path) -> TheoryStudy:
     """Read and validate a theory study file."""
-    path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as e:
-        raise SpecError(f"{path}: cannot read the theory study ({e.strerror})") from None
-    return parse_theory_study(text, str(path))
+    return parse_theory_study(read_spec_text(path, "theory study"), str(path))
 
 
 def _number(value: Any) -> float | None:
