@@ -5,7 +5,8 @@ import threading
 
 import pytest
 
-from pglab.runtime import parse_cpu, pin_to_one_cpu, pinned
+from pglab.runtime import (TrainingCPUs, choose_cpus, parse_cpu, pin_to_one_cpu, pinned,
+                            training_cpus)
 
 linux = pytest.mark.skipif(not hasattr(os, "sched_setaffinity"), reason="Linux affinity API")
 
@@ -40,3 +41,53 @@ def test_parse_cpu_errors_name_the_option():
         parse_cpu("fast")
     with pytest.raises(ValueError, match="not available"):
         parse_cpu("9999")
+
+
+def test_parse_cpu_accepts_one_and_pairs_of_allowed_cpus(monkeypatch):
+    assert parse_cpu("one") == "one"
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1}, raising=False)
+    assert parse_cpu("0,1") == (0, 1) and parse_cpu("1") == 1
+    for bad, needle in [("1,1", "two distinct"), ("0,1,2", "two distinct"), ("a,b", "--cpu must"),
+                        ("0,7", "not available")]:
+        with pytest.raises(ValueError, match=needle):
+            parse_cpu(bad)
+
+
+def test_auto_takes_a_second_cpu_only_when_it_is_idle():
+    assert choose_cpus([0, 1], {0: 0.0, 1: 0.1}) == (0, 1)
+    assert choose_cpus([0, 1], {0: 0.3, 1: 0.0}) == (1, 0)
+    assert choose_cpus([0, 1], {0: 0.0, 1: 0.9}) == (0, None)   # busy: one CPU only
+    assert choose_cpus([0, 1, 2], {0: 0.8, 1: 0.0, 2: 0.2}) == (1, 2)
+    assert choose_cpus([3], {3: 0.0}) == (3, None)
+    update, host = choose_cpus([0, 1], {})                      # /proc/stat unreadable
+    assert update in (0, 1) and host is None
+
+
+def _thread_masks() -> dict[str, set]:
+    masks = {}
+    for tid in os.listdir("/proc/self/task"):
+        name = open(f"/proc/self/task/{tid}/comm").read().strip()
+        masks.setdefault(name, set()).update(os.sched_getaffinity(int(tid)))
+    return masks
+
+
+@linux
+def test_a_cpu_pair_puts_xla_on_one_cpu_and_the_caller_on_the_other():
+    before = os.sched_getaffinity(0)
+    cpus = sorted(os.sched_getaffinity(0) | set(range(os.cpu_count() or 1)))
+    if len(cpus) < 2:
+        pytest.skip("needs a machine with two CPUs")
+    update, host = cpus[0], cpus[1]
+    import jax.numpy as jnp
+    with training_cpus((update, host)) as used:
+        assert used == TrainingCPUs(update, host)
+        assert os.sched_getaffinity(0) == {host}
+        masks = _thread_masks()
+        for name in [n for n in masks if n.startswith("tf_")]:   # XLA's pool
+            assert masks[name] == {update}, name
+        jnp.ones(3).block_until_ready()
+    assert os.sched_getaffinity(0) == before
+    with training_cpus("one") as used:
+        assert used.host is None and os.sched_getaffinity(0) == {used.update}
+    with training_cpus("none") as used:
+        assert used == TrainingCPUs(None) and os.sched_getaffinity(0) == before

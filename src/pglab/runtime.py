@@ -1,36 +1,52 @@
-"""Process-level runtime settings: CPU pinning of a training process.
+"""Process-level runtime settings: which CPUs a training process uses.
 
-A training process does its work on one core: XLA runs Eigen single-threaded (see
-`pglab._configure_xla`) and the envs are stepped in the caller's thread. Left unpinned, the
-caller and XLA's worker threads are scheduled on different cores, and every one of the
-thousands of small calls per second pays a cross-core wake-up: on this project's 2-core
-machine an unpinned TD3 run did ~600 env steps/s and the same run pinned ~1000. Pinning
-also avoids the jaxlib 0.10.2 thread-pool hang described in README ("Numerics and the CPU
-runtime").
+The jitted updates run on one core: XLA runs Eigen single-threaded (see
+`pglab._configure_xla`), and its threads are pinned to that core. Left unpinned, the caller
+and XLA's worker threads are scheduled on different cores, and every one of the thousands
+of small calls per second pays a cross-core wake-up: on this project's 2-core machine an
+unpinned TD3 run did ~600 env steps/s and the same run pinned ~1000. Pinning also avoids
+the jaxlib 0.10.2 thread-pool hang described in README ("Numerics and the CPU runtime").
+
+The off-policy loop can use a second core for the host side (envs, replay, noise) while an
+update runs (`training_cpus`): XLA and the thread that calls it stay on the update CPU, and
+only the Python thread stepping the envs moves to the host CPU.
 """
 
 from __future__ import annotations
 
 import os
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator
 
-__all__ = ["pin_to_one_cpu", "parse_cpu", "pinned"]
+__all__ = ["pin_to_one_cpu", "parse_cpu", "pinned", "training_cpus", "TrainingCPUs",
+           "choose_cpus", "pin_this_thread"]
+
+CPU_CHOICES = "'auto', 'one', 'none', a CPU index N or a pair N,M"
+
+IDLE_ENOUGH = 0.5
+"""`training_cpus("auto")` takes a second CPU for the host only if it was busy at most this
+fraction of the probe interval: sharing a core with other work costs more than it saves."""
 
 
-def parse_cpu(value: str) -> int | None | str:
-    """``auto`` | ``none`` | a CPU index, as given to ``--cpu``."""
-    if value in ("auto", "none"):
+def parse_cpu(value: str) -> int | None | str | tuple[int, int]:
+    """``auto`` | ``one`` | ``none`` | a CPU index | ``N,M`` (updates on N, envs on M), as
+    given to ``--cpu``."""
+    if value in ("auto", "one", "none"):
         return value
     try:
-        cpu = int(value)
+        cpus = tuple(int(x) for x in value.split(","))
     except ValueError:
-        raise ValueError(f"--cpu must be 'auto', 'none' or a CPU index, got {value!r}") from None
+        raise ValueError(f"--cpu must be {CPU_CHOICES}, got {value!r}") from None
+    if len(cpus) not in (1, 2) or len(set(cpus)) != len(cpus):
+        raise ValueError(f"--cpu must be {CPU_CHOICES} (two distinct CPUs), got {value!r}")
     allowed = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
-    if allowed and cpu not in allowed:
-        raise ValueError(f"--cpu {cpu} is not available to this process; allowed: {allowed}")
-    return cpu
+    for cpu in cpus:
+        if allowed and cpu not in allowed:
+            raise ValueError(f"--cpu {cpu} is not available to this process; "
+                             f"allowed: {allowed}")
+    return cpus[0] if len(cpus) == 1 else cpus
 
 
 def pin_to_one_cpu(cpu: int | str | None = "auto") -> int | None:
@@ -43,8 +59,10 @@ def pin_to_one_cpu(cpu: int | str | None = "auto") -> int | None:
     """
     if cpu in (None, "none") or not hasattr(os, "sched_setaffinity"):
         return None
+    if isinstance(cpu, tuple):   # an update/host pair: one-CPU code uses the update CPU
+        cpu = cpu[0]
     allowed = sorted(os.sched_getaffinity(0))
-    if cpu == "auto":
+    if cpu in ("auto", "one"):
         if len(allowed) == 1:
             return allowed[0]
         cpu = _least_busy(allowed)
@@ -64,20 +82,26 @@ def _cpu_times() -> dict[int, tuple[int, int]]:
     return out
 
 
-def _least_busy(allowed: list[int]) -> int:
+def _busy_fractions(allowed: list[int]) -> dict[int, float]:
+    """Each allowed CPU's busy fraction over 0.1 s (from /proc/stat); {} where unknown."""
     import time
-    fallback = allowed[os.getpid() % len(allowed)]
     try:
         a = _cpu_times()
         time.sleep(0.1)
         b = _cpu_times()
     except (OSError, ValueError, IndexError):
-        return fallback
+        return {}
     busy = {}
     for cpu in allowed:
         if cpu in a and cpu in b:
             total = b[cpu][0] - a[cpu][0]
             busy[cpu] = (total - (b[cpu][1] - a[cpu][1])) / total if total > 0 else 0.0
+    return busy
+
+
+def _least_busy(allowed: list[int], busy: dict[int, float] | None = None) -> int:
+    fallback = allowed[os.getpid() % len(allowed)]
+    busy = _busy_fractions(allowed) if busy is None else busy
     if not busy:
         return fallback
     low = min(busy.values())
@@ -107,3 +131,65 @@ def pinned(cpu: int | str | None = "auto") -> Iterator[int | None]:
     finally:
         if cpu not in (None, "none"):
             _set_all_threads(before)
+
+
+@dataclass(frozen=True)
+class TrainingCPUs:
+    """Where a training loop runs: ``update`` is the CPU of XLA and of the thread that calls
+    it (None: unpinned); ``host`` is the CPU that steps the envs while an update runs, or
+    None to do everything on one thread, one call after the other."""
+
+    update: int | None
+    host: int | None = None
+
+
+@contextmanager
+def training_cpus(cpu: int | str | tuple[int, int] | None = "auto") -> Iterator[TrainingCPUs]:
+    """Pin a training loop for the duration of a block; the previous affinity comes back.
+
+    ``auto``: the least busy allowed CPU for the updates and, when another allowed CPU is
+    idle enough (`IDLE_ENOUGH`), that one for the host; ``one``: the least busy CPU for
+    everything; N: CPU N for everything; (N, M): updates on N, host on M; ``none``/None: no
+    pinning, one thread.
+
+    With a host CPU, every thread (XLA's pool included: it is created here if JAX has not
+    made its CPU client yet, so it is sized for one core) is pinned to the update CPU, then
+    the calling thread moves to the host CPU. The caller runs its jitted calls on a thread
+    pinned with `pin_this_thread(update)`.
+    """
+    if cpu in (None, "none") or not hasattr(os, "sched_setaffinity"):
+        yield TrainingCPUs(None)
+        return
+    before = set(os.sched_getaffinity(0))
+    try:
+        if isinstance(cpu, tuple):
+            update, host = cpu
+        elif cpu == "auto" and len(before) > 1:
+            update, host = choose_cpus(sorted(before), _busy_fractions(sorted(before)))
+        else:
+            update, host = pin_to_one_cpu("one" if cpu == "auto" else cpu), None
+        _set_all_threads({update})
+        if host is not None:
+            import jax
+            jax.devices("cpu")   # XLA's threads start now, on the update CPU
+            os.sched_setaffinity(0, {host})
+        yield TrainingCPUs(update, host)
+    finally:
+        _set_all_threads(before)
+
+
+def choose_cpus(allowed: list[int], busy: dict[int, float]) -> tuple[int, int | None]:
+    """``auto``'s choice: the least busy CPU for the updates, and the least busy of the rest
+    for the host if it is idle enough (busy: fractions from /proc/stat; {} if unknown)."""
+    update = _least_busy(allowed, busy)
+    rest = [c for c in allowed if c != update]
+    if not rest or not busy:
+        return update, None
+    second = min(rest, key=lambda c: busy.get(c, 1.0))
+    return update, (second if busy.get(second, 1.0) <= IDLE_ENOUGH else None)
+
+
+def pin_this_thread(cpu: int | None) -> None:
+    """Pin the calling thread alone (Linux's sched_setaffinity(0) is per thread)."""
+    if cpu is not None and hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {cpu})

@@ -267,3 +267,41 @@ def test_a_lane_s_action_noise_uses_its_own_sigma(tmp_path):
     (tmp_path / "r").mkdir()
     lane = Lane(s, 0, tmp_path / "r", agent)
     np.testing.assert_allclose(lane.noise.sigma, 0.37)
+
+
+@pytest.mark.parametrize("algo,extra", [("td3", {"exploration": "gaussian"}),
+                                        ("td3-ald", {"exploration": "param"})])
+def test_updates_on_their_own_thread_give_the_same_numbers(tmp_path, monkeypatch, algo,
+                                                           extra):
+    """`--cpu N,M` (critic-only updates on a thread of their own, beside the envs) = one CPU.
+
+    TD3's critic-only steps act before they update, on both paths; parameter noise (whose
+    re-perturbations and σ adaptations change the policy) takes the fused step on those
+    steps. One machine, one set of kernels: the numbers must be identical.
+    """
+    cpus = sorted(os.sched_getaffinity(0) | set(range(os.cpu_count() or 1)))
+    pair = (cpus[0], cpus[-1])   # one CPU only: a thread of its own on the same core
+    one = spec(tmp_path / "one", [0, 1], algo, loop=SHORT, **extra)
+    two = dataclasses.replace(one, out=tmp_path / "two", cpu=pair)
+    progs = programs(algo, one.agent, 3, 1)
+    split = []
+    critic_step = progs.critic_step
+    monkeypatch.setattr(progs, "critic_step", lambda *a: split.append(1) or critic_step(*a))
+    train(dataclasses.replace(one, cpu=cpus[0]), quiet=True)
+    inline = len(split)
+    assert inline > 50   # half of the 150 updates, less parameter noise's events
+    train(two, quiet=True)
+    assert len(split) == 2 * inline
+    drop = ("wall_time", "steps_per_second")
+    for seed in (0, 1):
+        for log in ("eval.csv", "train.csv"):
+            rows = [[{k: v for k, v in r.items() if k not in drop}
+                     for r in read_csv(tmp_path / d / f"seed={seed}" / log)]
+                    for d in ("one", "two")]
+            assert rows[0] == rows[1], (seed, log)
+        _, a = final_params(tmp_path / "one" / f"seed={seed}", one)
+        _, b = final_params(tmp_path / "two" / f"seed={seed}", two)
+        for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
+            if jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key):
+                x, y = jax.random.key_data(x), jax.random.key_data(y)
+            np.testing.assert_array_equal(x, y)

@@ -15,7 +15,8 @@ from pglab.agents.a2c import A2CConfig, make_a2c
 from pglab.agents.ppo import PPOConfig, make_ppo, ppo_kl_config
 from pglab.agents.reinforce import ReinforceConfig, make_reinforce
 from pglab.agents.trpo import TRPOConfig, make_trpo, npg_config
-from pglab.agents.td3 import TRACED_FIELDS, TD3Config, ddpg_config, make_td3, td3_ald_config
+from pglab.agents.td3 import (TRACED_FIELDS, TD3Config, ddpg_config, has_critic_only_updates,
+                              make_td3, td3_ald_config)
 
 
 class Algorithm(NamedTuple):
@@ -30,15 +31,20 @@ class Algorithm(NamedTuple):
     traced: tuple[str, ...] = ()
     """Config fields the agent reads from its state (`Agent.hyper`) rather than compiling
     in: configs that differ only in them share compiled programs, and may share a batch."""
+    host_overlap: Callable[[Any], bool] = lambda cfg: False
+    """Whether a config has critic-only updates (`Agent.critic_step_keeps_policy`) that the
+    off-policy loop can run while the host steps the envs; decided before JAX starts, so
+    that `pglab.runtime.training_cpus` can size XLA's threads."""
 
 
 ALGORITHMS: dict[str, Algorithm] = {
     "ddpg": Algorithm(ddpg_config, make_td3, "DDPG as re-implemented in the TD3 paper",
-                      traced=TRACED_FIELDS),
-    "td3": Algorithm(TD3Config, make_td3, "TD3 (Fujimoto et al. 2018)", traced=TRACED_FIELDS),
+                      traced=TRACED_FIELDS, host_overlap=has_critic_only_updates),
+    "td3": Algorithm(TD3Config, make_td3, "TD3 (Fujimoto et al. 2018)", traced=TRACED_FIELDS,
+                     host_overlap=has_critic_only_updates),
     "td3-ald": Algorithm(td3_ald_config, make_td3,
                          "TD3 with the annealed preconditioned Langevin actor",
-                         traced=TRACED_FIELDS),
+                         traced=TRACED_FIELDS, host_overlap=has_critic_only_updates),
     "sac": Algorithm(SACConfig, make_sac, "SAC with learned temperature (Haarnoja et al. 2018b)"),
     "reinforce": Algorithm(ReinforceConfig, make_reinforce,
                            "REINFORCE with reward-to-go and a learned baseline (Williams 1992)",

@@ -41,6 +41,10 @@ class Agent(NamedTuple):
         exploration_metrics: state -> metrics of the exploration state (parameter noise).
         hyper: config -> the pytree of traced hyperparameters ``init`` accepts (the
             fields `pglab.agents.Algorithm.traced` names).
+        critic_step_keeps_policy: an update with ``update_actor=False`` leaves every field
+            `explore` reads unchanged, and `explore` returns its state unchanged (TD3's
+            delayed policy updates). The loop then computes the next collection action
+            *before* such an update, so the update can run while the host steps the envs.
     """
 
     config: Any
@@ -57,6 +61,7 @@ class Agent(NamedTuple):
     networks: dict = {}
     exploration_metrics: Callable = lambda state: {}
     hyper: Callable = lambda cfg: ()
+    critic_step_keeps_policy: bool = False
 
 
 def polyak(target: Any, online: Any, tau: float) -> Any:

@@ -186,6 +186,11 @@ class TD3State(NamedTuple):
     hyper: TD3Hyper
 
 
+def has_critic_only_updates(cfg: TD3Config) -> bool:
+    """Delayed policy updates leave updates that touch only the critic (not DDPG's)."""
+    return cfg.policy_delay > 1
+
+
 def make_td3(cfg: TD3Config, obs_dim: int, act_dim: int) -> Agent:
     """Build the agent's pure functions for observation/action dimensions (o, a)."""
     obs0, act0 = jnp.zeros((1, obs_dim), jnp.float32), jnp.zeros((1, act_dim), jnp.float32)
@@ -307,4 +312,7 @@ def make_td3(cfg: TD3Config, obs_dim: int, act_dim: int) -> Agent:
                  adapt_every=cfg.param_noise_adapt_every,
                  networks={"actor": actor_net, "critic": critic_net},
                  exploration_metrics=exploration_metrics if uses_param_noise else no_metrics,
-                 hyper=td3_hyper)
+                 hyper=td3_hyper,
+                 # explore reads the actor (or its perturbed copy); a critic-only update
+                 # writes the critic, its optimiser and the key.
+                 critic_step_keeps_policy=True)

@@ -267,7 +267,10 @@ def _run_ray(tasks: list[Task], status: SweepStatus, address: str | None = None,
         remote = ray.remote(num_cpus=1, max_retries=retries, retry_exceptions=False)(_run_task)
         refs = {}
         for i, t in enumerate(tasks):
-            refs[remote.remote(t.specs)] = i
+            # A task holds one Ray CPU: its runs must not take a second for the envs.
+            specs = tuple(dataclasses.replace(s, cpu="one") if s.cpu == "auto" else s
+                          for s in t.specs)
+            refs[remote.remote(specs)] = i
             status.running.add(i)
         waiting = list(refs)
         while waiting:

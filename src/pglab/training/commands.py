@@ -53,7 +53,7 @@ class Train:
     tensorboard: bool = False
     """Also write TensorBoard scalars to RUN/tensorboard/ (pip install 'pglab[tensorboard]')."""
     cpu: str = "auto"
-    """Pin training to one CPU: auto (the least busy CPU; unpinned runs were ~40% slower here), none, or a CPU index."""
+    """CPUs for training: auto (the least busy CPU, plus an idle second one that steps the envs while TD3's critic-only updates run), one (the least busy CPU only; use it when several trainings share the machine), none (unpinned; ~40% slower here), a CPU index N, or N,M (updates on N, envs on M)."""
 
 
 def _load_yaml(path: Path) -> dict:

@@ -38,10 +38,11 @@ from pglab.envs import (continuous_spec, freeze_obs_normalization, make_env,
 from pglab.exploration import rng_from_json, rng_state_to_json
 from pglab.io import atomic_write
 from pglab.progress import training_progress
-from pglab.runtime import pinned
+from pglab.runtime import TrainingCPUs, training_cpus
 from pglab.training.evaluation import evaluate
 from pglab.training.checkpoint import (CheckpointError, latest_checkpoint, load_pytree,
                                        prune_checkpoints, save_pytree, write_checkpoint)
+from pglab.training.update_thread import Pending, update_calls
 from pglab.training.rundir import (EVAL_COLUMNS, TRAIN_COLUMNS, CSVLog, prepare_run_dir,
                                    read_json, versions, write_done)
 
@@ -129,9 +130,10 @@ class RunSpec:
     """Put each seed in out/seed=S/; None means exactly when there are several seeds."""
     tensorboard: bool = False
     """Also write TensorBoard scalars to RUN/tensorboard/ (needs pip install 'pglab[tensorboard]')."""
-    cpu: int | str | None = "auto"
-    """Pin the process to one CPU while training: "auto", "none"/None, or a CPU index
-    (see `pglab.runtime`)."""
+    cpu: int | str | tuple[int, int] | None = "auto"
+    """CPUs while training (see `pglab.runtime.training_cpus`): "auto" (the least busy CPU,
+    plus an idle second one for the envs when the agent has critic-only updates), "one",
+    "none"/None, a CPU index, or an (update, host) pair."""
 
     def __post_init__(self):
         if self.algo not in ALGORITHMS:
@@ -255,6 +257,31 @@ class Programs:
                 states, batch, next_obs, done, adapt, jnp.any(done))
 
         self.step = step
+
+        # The split form of a critic-only step (`Agent.critic_step_keeps_policy`): the next
+        # collection action first, from the state the update will not change in any field
+        # `explore` reads, then the update alone — which, with asynchronous dispatch, runs
+        # while the host steps the envs with that action.
+        self.explore_action = jax.jit(jax.vmap(
+            lambda state, obs: agent.explore(typed(state), obs)[1]))
+
+        @functools.partial(jax.jit, static_argnames=("actor_flags",), donate_argnums=0)
+        def critic_step(states, packed, actor_flags: tuple[bool, ...]):
+            assert not any(actor_flags)
+            batch = unpack(packed)
+
+            def one(state, batch):
+                state = typed(state)
+                metrics: dict = {}
+                for i, flag in enumerate(actor_flags):
+                    state, m = agent.update(state, jax.tree_util.tree_map(
+                        lambda x: x[i], batch), flag)
+                    metrics.update(m)
+                metrics.update(agent.exploration_metrics(state))
+                return raw(state), metrics
+            return jax.vmap(one)(states, batch)
+
+        self.critic_step = critic_step
 
     def init_states(self, seeds: Sequence[int], configs: Sequence[Any] | None = None) -> Any:
         """Fresh raw states of seeds[i] with configs[i]'s traced hyperparameters (default:
@@ -468,11 +495,14 @@ def train_batch(specs: Sequence[RunSpec], quiet: bool = False) -> list[list[dict
         raise ValueError("train_batch needs specs that differ only in traced agent fields "
                          f"({', '.join(ALGORITHMS[specs[0].algo].traced) or 'none'}) and "
                          "their seeds and directories")
-    with pinned(specs[0].cpu):
-        return _train(list(specs), quiet)
+    cpu = specs[0].cpu
+    if cpu == "auto" and not ALGORITHMS[specs[0].algo].host_overlap(specs[0].agent):
+        cpu = "one"   # no update runs beside the envs: a second CPU would only add hand-offs
+    with training_cpus(cpu) as cpus:
+        return _train(list(specs), quiet, cpus)
 
 
-def _train(specs: list[RunSpec], quiet: bool) -> list[list[dict]]:
+def _train(specs: list[RunSpec], quiet: bool, cpus: TrainingCPUs) -> list[list[dict]]:
     spec = specs[0]
     if spec.tensorboard:
         _tensorboard_writers([])  # a missing extra fails before anything is written
@@ -480,8 +510,9 @@ def _train(specs: list[RunSpec], quiet: bool) -> list[list[dict]]:
     probe = make_env(spec.env_id, spec.seeds[0])
     env_spec = continuous_spec(probe, spec.algo.upper())
     probe.close()
-    return train_pending([(s, run_dirs(s)) for s in specs], lambda members, start:
-                         _train_group(members, start, env_spec, quiet))
+    with update_calls(cpus) as call:
+        return train_pending([(s, run_dirs(s)) for s in specs], lambda members, start:
+                             _train_group(members, start, env_spec, quiet, call))
 
 
 Member = tuple[Any, int, Path]
@@ -513,7 +544,8 @@ def train_pending(entries: Sequence[tuple[Any, list[Path]]],
     return [[summaries[e, s] for s in spec.seeds] for e, (spec, _) in enumerate(entries)]
 
 
-def _train_group(members: list[Member], start: int, env_spec, quiet: bool) -> list[dict]:
+def _train_group(members: list[Member], start: int, env_spec, quiet: bool,
+                 call: Callable[..., Pending]) -> list[dict]:
     spec = members[0][0]   # loop, env and shared config are common to the batch
     loop = spec.loop
     progs = programs(spec.algo, spec.agent, env_spec.obs_dim, env_spec.act_dim)
@@ -622,7 +654,19 @@ def _train_group(members: list[Member], start: int, env_spec, quiet: bool) -> li
     n_lanes, act_dim = len(lanes), env_spec.act_dim
     done_mask = np.zeros(n_lanes, bool)
     g, batch_size = loop.gradient_steps, spec.agent.batch_size
-    packed = np.empty((n_lanes, g * batch_size, lanes[0].buffer.packed_width()), np.float32)
+    # Two minibatch arrays, used in turn: an update may still be reading one while the host
+    # samples the next into the other.
+    packed_pair = [np.empty((n_lanes, g * batch_size, lanes[0].buffer.packed_width()),
+                            np.float32) for _ in range(2)]
+    in_flight: Pending | None = None   # a critic-only update running while the host steps
+
+    def settle() -> None:
+        nonlocal states, in_flight
+        if in_flight is not None:
+            states, metrics = in_flight.result()
+            in_flight = None
+            last_metrics.update(metrics)
+
     desc = f"{spec.algo} {spec.env_id} seeds {','.join(str(lane.seed) for lane in lanes)}"
     if len({id(s) for s, _, _ in members}) > 1:
         desc = f"{spec.algo} {spec.env_id} {len(lanes)} lanes"
@@ -648,6 +692,7 @@ def _train_group(members: list[Member], start: int, env_spec, quiet: bool) -> li
                 if train_now:
                     flags = tuple((update_count + k + 1) % agent.policy_delay == 0
                                   for k in range(g))
+                    packed = packed_pair[t % 2]
                     for i, lane in enumerate(lanes):
                         lane.buffer.sample_packed(g * batch_size, out=packed[i])
                     batch = packed.reshape(n_lanes, g, batch_size, -1)
@@ -656,17 +701,27 @@ def _train_group(members: list[Member], start: int, env_spec, quiet: bool) -> li
                 # numpy, not jnp.asarray: jit converts numpy arguments on its C++ path,
                 # while jnp.asarray is an eager op (~100 µs in jax 0.10) — per env step.
                 next_obs = np.stack([lane.obs for lane in lanes]).astype(np.float32)
-                states, action, metrics = progs.step(states, batch, next_obs,
-                                                     done_mask, flags,
-                                                     np.bool_(adapt))
-                pending_action = np.asarray(action)
-                if metrics:
+                settle()
+                if train_now and agent.critic_step_keeps_policy and not any(flags) and not (
+                        agent.uses_param_noise and (adapt or done_mask.any())):
+                    # The update leaves the policy as it is: act first, and let the update
+                    # run while the host steps the envs with that action.
+                    pending_action = np.asarray(progs.explore_action(states, next_obs))
+                    in_flight = call(progs.critic_step, states, batch, flags)
+                else:
+                    states, action, metrics = call(progs.step, states, batch, next_obs,
+                                                   done_mask, flags, np.bool_(adapt)).result()
+                    pending_action = np.asarray(action)
                     last_metrics.update(metrics)
-            if n % loop.log_every == 0 or n == loop.steps:
+            log_now, eval_now = n % loop.log_every == 0, n % loop.eval_every == 0
+            checkpoint_now = n % loop.checkpoint_interval == 0
+            if log_now or eval_now or checkpoint_now or n == loop.steps:
+                settle()
+            if log_now or n == loop.steps:
                 do_log(n)
-            if n % loop.eval_every == 0 or n == loop.steps:
+            if eval_now or n == loop.steps:
                 do_eval(n)
-            if n % loop.checkpoint_interval == 0 or n == loop.steps:
+            if checkpoint_now or n == loop.steps:
                 do_checkpoint(n)
             progress(n, eval=last_eval[0])
     summaries = []
