@@ -79,9 +79,11 @@ def worker_pglab(args) -> dict:
     import numpy as np
 
     from pglab.agents import agent_config
+    from pglab.runtime import parse_cpu
     from pglab.training.offpolicy import LoopConfig, RunSpec, train
 
     seeds = tuple(range(args.n_seeds))
+    cpu = parse_cpu(args.pglab_cpu)
     cfg = dataclasses.replace(agent_config("td3"), actor_hidden=HIDDEN, critic_hidden=HIDDEN,
                               activation="tanh", batch_size=BATCH)
     with tempfile.TemporaryDirectory(prefix="offpolicy_speed_") as tmp:
@@ -91,7 +93,7 @@ def worker_pglab(args) -> dict:
         pre = LoopConfig(steps=2 * BATCH + 10, learning_starts=2 * BATCH, buffer_size=10_000,
                          eval_every=10 ** 9, eval_episodes=1, log_every=10 ** 9)
         train(RunSpec("td3", ENV_ID, seeds=seeds, out=Path(tmp) / "compile", agent=cfg,
-                      loop=pre), quiet=True)
+                      loop=pre, cpu=cpu), quiet=True)
         compile_s = time.perf_counter() - t0
 
         steps = args.warmup + args.measure_steps
@@ -100,7 +102,8 @@ def worker_pglab(args) -> dict:
                           log_every=log_every_for(args.warmup))
         out = Path(tmp) / "timed"
         t0 = time.perf_counter()
-        train(RunSpec("td3", ENV_ID, seeds=seeds, out=out, agent=cfg, loop=loop), quiet=True)
+        train(RunSpec("td3", ENV_ID, seeds=seeds, out=out, agent=cfg, loop=loop, cpu=cpu),
+              quiet=True)
         run_s = time.perf_counter() - t0
         run_dir = out / "seed=0" if len(seeds) > 1 else out
         with open(run_dir / "train.csv", newline="") as f:
@@ -198,6 +201,9 @@ def main():
                     help="torch.set_num_threads in the SB3 worker; 0 = torch's default "
                          "(the default). A list such as 0,1 measures SB3 once per setting "
                          "in every round, and the targets are judged against the fastest")
+    ap.add_argument("--pglab-cpu", nargs="+", default=["auto"], metavar="CPU",
+                    help="pglab's --cpu settings to measure, e.g. auto one (default auto); "
+                         "the targets are judged with the first")
     ap.add_argument("--worker", choices=("pglab", "sb3"), help=argparse.SUPPRESS)
     ap.add_argument("--n-seeds", type=int, default=1, help=argparse.SUPPRESS)
     ap.add_argument("--seed", type=int, default=0, help=argparse.SUPPRESS)
@@ -208,6 +214,7 @@ def main():
     if args.worker:
         if args.worker == "sb3":
             args.torch_threads = args.torch_threads[0]
+        args.pglab_cpu = args.pglab_cpu[0]   # a worker measures one setting
         res = (worker_pglab if args.worker == "pglab" else worker_sb3)(args)
         print(RESULT + json.dumps(res), flush=True)
         return
@@ -226,22 +233,29 @@ def main():
     load0 = os.getloadavg()[0]
     t_all = time.perf_counter()
 
-    results: dict[str, list[dict]] = {"pglab1": [], "pglabN": [], **{k: [] for k in sb3_keys}}
+    cpus = args.pglab_cpu
+    results: dict[str, list[dict]] = {**{f"pglab1:{c}": [] for c in cpus},
+                                      **{f"pglabN:{c}": [] for c in cpus},
+                                      **{k: [] for k in sb3_keys}}
 
     def note(r, what):
         print(f"# repeat {r + 1}/{args.repeats}: {what}", file=sys.stderr, flush=True)
 
     options = ["--warmup", str(args.warmup), "--measure-steps", str(args.measure_steps)]  # forwarded to every worker
     for r in range(args.repeats):  # alternate, so machine noise hits every case alike
-        note(r, "pglab, 1 seed")
-        results["pglab1"].append(run_worker(__file__, RESULT, pglab_python, "pglab", options, n_seeds=1))
+        for c in cpus:
+            note(r, f"pglab, 1 seed, --cpu {c}")
+            results[f"pglab1:{c}"].append(run_worker(__file__, RESULT, pglab_python, "pglab",
+                                                     options, n_seeds=1, pglab_cpu=c))
         for t, key in zip(args.torch_threads, sb3_keys):
             note(r, f"SB3, 1 seed, --torch-threads {t}")
             results[key].append(run_worker(__file__, RESULT, args.peer_python, "sb3", options, seed=0,
                                            torch_threads=t))
         if n > 1:
-            note(r, f"pglab, {n} seeds")
-            results["pglabN"].append(run_worker(__file__, RESULT, pglab_python, "pglab", options, n_seeds=n))
+            for c in cpus:
+                note(r, f"pglab, {n} seeds, --cpu {c}")
+                results[f"pglabN:{c}"].append(run_worker(__file__, RESULT, pglab_python, "pglab",
+                                                         options, n_seeds=n, pglab_cpu=c))
     total_s = time.perf_counter() - t_all
     load1 = os.getloadavg()[0]
 
@@ -256,7 +270,8 @@ def main():
         how = "default" if key == "sb3:0" else "set"
         return f"SB3 (torch {x['torch_threads']} thread{'s' * (x['torch_threads'] != 1)}, {how})"
 
-    pv = results["pglab1"][0]
+    head1, headN = f"pglab1:{cpus[0]}", f"pglabN:{cpus[0]}"   # the targets' settings
+    pv = results[head1][0]
     vers = pv["versions"]
     print(f"# offpolicy_speed: TD3 {ENV_ID}, actor and critics {HIDDEN} tanh, batch {BATCH}, "
           f"1 update per env step, {args.warmup} random warm-up steps, {args.measure_steps} "
@@ -285,13 +300,15 @@ def main():
         print(f"| {case} | {impl} | {agg:,.0f} | {per:,.0f} | {reps(key, 'aggregate')} | "
               f"{med(key, 'peak_rss_mib'):,.0f} | {proc:,.1f} | {ref_rate / agg:.1f}× |")
 
-    p1 = med("pglab1", "aggregate")
-    row("1 seed", "pglab", "pglab1", p1)
+    p1 = med(head1, "aggregate")
+    for c in cpus:
+        row("1 seed", f"pglab (--cpu {c})", f"pglab1:{c}", p1)
     for key in sb3_keys:
         row("1 seed", sb3_label(key), key, p1)
     if n > 1:
-        pn = med("pglabN", "aggregate")
-        row(f"{n} seeds", f"pglab ({n} seeds, one process)", "pglabN", pn)
+        pn = med(headN, "aggregate")
+        for c in cpus:
+            row(f"{n} seeds", f"pglab ({n} seeds, one process, --cpu {c})", f"pglabN:{c}", pn)
         for key in sb3_keys:
             row(f"{n} seeds", f"{sb3_label(key)}, {n} runs in sequence", key, pn, runs=n)
     print()
@@ -316,17 +333,17 @@ def main():
                   f"{'met' if rn >= 8 else 'not met'})")
     if n > 1:
         print(f"pglab {n}-seed aggregate ÷ pglab single-seed = {pn / p1:.2f}× "
-              f"(per seed: {med('pglabN', 'per_seed'):,.0f} vs {p1:,.0f} steps/s)")
+              f"(per seed: {med(headN, 'per_seed'):,.0f} vs {p1:,.0f} steps/s)")
     comp = ", ".join(f"{med(k, 'compile_s'):.1f} s ({lbl})" for k, lbl in
-                     (("pglab1", "1 seed"), ("pglabN", f"{n} seeds")) if results[k])
+                     ((head1, "1 seed"), (headN, f"{n} seeds")) if results[k])
     print(f"pglab's untimed compile run (imports excluded), per process: {comp}")
-    rr = [x for res in results["pglab1"] for x in res["row_rates"]]
+    rr = [x for res in results[head1] for x in res["row_rates"]]
     if len(rr) > 1:
         print(f"pglab 1 seed, train.csv rows in the measured segment: {min(rr):,.0f} … "
               f"{max(rr):,.0f} steps/s (per {log_every_for(args.warmup)} steps)")
     for key in sb3_keys:
         print(f"peak memory, {sb3_label(key)} ÷ pglab (1 seed): "
-              f"{med(key, 'peak_rss_mib') / med('pglab1', 'peak_rss_mib'):.2f}×")
+              f"{med(key, 'peak_rss_mib') / med(head1, 'peak_rss_mib'):.2f}×")
     if max(load0, load1) > 0.5:
         print(f"warning: load average {max(load0, load1):.2f} on {os.cpu_count()} cores: other "
               f"work shares the CPUs"
