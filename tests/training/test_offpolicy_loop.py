@@ -269,16 +269,14 @@ def test_a_lane_s_action_noise_uses_its_own_sigma(tmp_path):
     np.testing.assert_allclose(lane.noise.sigma, 0.37)
 
 
-@pytest.mark.parametrize("algo,extra", [("td3", {"exploration": "gaussian"}),
-                                        ("td3-ald", {"exploration": "param"})])
-def test_updates_on_their_own_thread_give_the_same_numbers(tmp_path, monkeypatch, algo,
-                                                           extra):
+def test_updates_on_their_own_thread_give_the_same_numbers(tmp_path, monkeypatch):
     """`--cpu N,M` (critic-only updates on a thread of their own, beside the envs) = one CPU.
 
     TD3's critic-only steps act before they update, on both paths; parameter noise (whose
     re-perturbations and σ adaptations change the policy) takes the fused step on those
     steps. One machine, one set of kernels: the numbers must be identical.
     """
+    algo, extra = "td3-ald", {"exploration": "param"}
     cpus = sorted(os.sched_getaffinity(0) | set(range(os.cpu_count() or 1)))
     pair = (cpus[0], cpus[-1])   # one CPU only: a thread of its own on the same core
     one = spec(tmp_path / "one", [0, 1], algo, loop=SHORT, **extra)

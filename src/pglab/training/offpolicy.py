@@ -226,6 +226,14 @@ class Programs:
                     "reward": packed[..., o + a], "next_obs": packed[..., o + a + 1:2 * o + a + 1],
                     "terminated": packed[..., -1] > 0.5}
 
+        def updates(state, batch, actor_flags):
+            metrics: dict = {}
+            for i, flag in enumerate(actor_flags):
+                state, m = agent.update(state, jax.tree_util.tree_map(lambda x: x[i], batch),
+                                        flag)
+                metrics.update(m)
+            return state, metrics
+
         # States are donated: the loop always replaces them, and reusing their buffers
         # saves an allocation of every parameter and moment per step.
         # `adapt` is traced (a lax.cond outside the seed batch stays a cond), so parameter
@@ -235,12 +243,7 @@ class Programs:
             batch = None if packed is None else unpack(packed)
 
             def one(state, batch, obs, done, adapt, any_done):
-                state = typed(state)
-                metrics: dict = {}
-                for i, flag in enumerate(actor_flags):
-                    state, m = agent.update(state, jax.tree_util.tree_map(
-                        lambda x: x[i], batch), flag)
-                    metrics.update(m)
+                state, metrics = updates(typed(state), batch, actor_flags)
                 if agent.uses_param_noise and batch is not None:
                     state = jax.lax.cond(
                         adapt, lambda s: agent.adapt_exploration(s, batch["obs"][0])[0],
@@ -259,27 +262,21 @@ class Programs:
         self.step = step
 
         # The split form of a critic-only step (`Agent.critic_step_keeps_policy`): the next
-        # collection action first, from the state the update will not change in any field
-        # `explore` reads, then the update alone — which, with asynchronous dispatch, runs
-        # while the host steps the envs with that action.
+        # collection action first, from a state the update leaves unchanged in every field
+        # `explore` reads, then the update alone, which the loop may run on its update
+        # thread while the host steps the envs with that action (`update_thread`).
         self.explore_action = jax.jit(jax.vmap(
             lambda state, obs: agent.explore(typed(state), obs)[1]))
 
         @functools.partial(jax.jit, static_argnames=("actor_flags",), donate_argnums=0)
         def critic_step(states, packed, actor_flags: tuple[bool, ...]):
             assert not any(actor_flags)
-            batch = unpack(packed)
 
             def one(state, batch):
-                state = typed(state)
-                metrics: dict = {}
-                for i, flag in enumerate(actor_flags):
-                    state, m = agent.update(state, jax.tree_util.tree_map(
-                        lambda x: x[i], batch), flag)
-                    metrics.update(m)
+                state, metrics = updates(typed(state), batch, actor_flags)
                 metrics.update(agent.exploration_metrics(state))
                 return raw(state), metrics
-            return jax.vmap(one)(states, batch)
+            return jax.vmap(one)(states, unpack(packed))
 
         self.critic_step = critic_step
 
