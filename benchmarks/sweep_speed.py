@@ -8,8 +8,9 @@ with ``--scale`` (the README's rule). Every setup runs the same slice from an em
 directory as a fresh ``pglab sweep`` process (start-up and compiles included), in
 alternating order, ``--repeats`` times:
 
-* ``local``: one process, one core; the grid points of a configuration train as one vmapped
-  batch with their seeds (``--max-lanes 16``);
+* ``local``: one process; the grid points of a configuration train as one vmapped batch
+  with their seeds (``--max-lanes 16``), on two CPUs where there are two (TD3's critic-only
+  updates run beside the envs: `pglab.runtime.training_cpus`), so it counts as two cores;
 * ``local-seeds``: one process, a batch per grid point (its seeds only, ``--max-lanes`` =
   seeds): the multi-seed path without grid batching;
 * ``process``: ``--workers 2`` processes, one run per task (``--max-lanes 1``);
@@ -106,8 +107,9 @@ def main() -> None:
         ratio = f"{ref / med[s]:.2f}×" if ref else "–"
         print(f"{s:16s} {med[s]:9.1f} {rate:13,.0f} {ratio:>12s}")
     # The cost of a full run is about CPU time: the setup with the best rate per core used.
-    per_core_of = {s: plan.env_steps / med[s] / (2 if s.startswith("process") else 1)
-                   for s in setups}
+    # `process` runs two workers; `local` takes a second CPU for the envs when there is one.
+    cores = {s: 2 if s.startswith("process") else min(2, os.cpu_count() or 1) for s in setups}
+    per_core_of = {s: plan.env_steps / med[s] / cores[s] for s in setups}
     best = max(per_core_of, key=per_core_of.get)
     per_core = per_core_of[best]
     print("per core used: " + ", ".join(f"{s} {r:,.0f}" for s, r in per_core_of.items()))
