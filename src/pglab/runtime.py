@@ -52,15 +52,13 @@ def parse_cpu(value: str) -> int | None | str | tuple[int, int]:
 def pin_to_one_cpu(cpu: int | str | None = "auto") -> int | None:
     """Pin every thread of this process (and the threads it creates later) to one CPU.
 
-    ``auto`` keeps an existing single-CPU affinity, else picks the allowed CPU that was
+    ``auto`` (or ``one``) keeps an existing single-CPU affinity, else picks the allowed CPU that was
     least busy over the last 0.1 s (from /proc/stat; ties and non-Linux systems fall back to
     the process id modulo their number, so concurrent runs tend to spread); ``none`` or None
     does nothing. Returns the CPU used, or None where affinity is unsupported (not Linux).
     """
     if cpu in (None, "none") or not hasattr(os, "sched_setaffinity"):
         return None
-    if isinstance(cpu, tuple):   # an update/host pair: one-CPU code uses the update CPU
-        cpu = cpu[0]
     allowed = sorted(os.sched_getaffinity(0))
     if cpu in ("auto", "one"):
         if len(allowed) == 1:
@@ -120,17 +118,12 @@ def _set_all_threads(cpus: set[int]) -> None:
 
 
 @contextmanager
-def pinned(cpu: int | str | None = "auto") -> Iterator[int | None]:
-    """`pin_to_one_cpu` for the duration of a block; the previous affinity comes back."""
-    if not hasattr(os, "sched_getaffinity"):
-        yield None
-        return
-    before = set(os.sched_getaffinity(0))
-    try:
-        yield pin_to_one_cpu(cpu)
-    finally:
-        if cpu not in (None, "none"):
-            _set_all_threads(before)
+def pinned(cpu: int | str | tuple[int, int] | None = "auto") -> Iterator[int | None]:
+    """`pin_to_one_cpu` for the duration of a block (one CPU whatever ``cpu`` asks: a pair
+    gives its update CPU); the previous affinity comes back. Yields the CPU or None."""
+    one = cpu[0] if isinstance(cpu, tuple) else "one" if cpu == "auto" else cpu
+    with training_cpus(one) as cpus:
+        yield cpus.update
 
 
 @dataclass(frozen=True)
@@ -168,8 +161,8 @@ def training_cpus(cpu: int | str | tuple[int, int] | None = "auto") -> Iterator[
             update, host = choose_cpus(sorted(before), _busy_fractions(sorted(before)))
         else:
             update, host = pin_to_one_cpu("one" if cpu == "auto" else cpu), None
-        _set_all_threads({update})
         if host is not None:
+            _set_all_threads({update})
             import jax
             jax.devices("cpu")   # XLA's threads start now, on the update CPU
             os.sched_setaffinity(0, {host})
