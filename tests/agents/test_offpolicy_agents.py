@@ -112,11 +112,18 @@ def test_td3_ald_actor_step_is_preconditioned_sgld_on_minus_dpg():
     tx = preconditioned_sgld(cfg.actor_lr, cfg.beta, anneal_r=cfg.anneal_r,
                              rms_decay=cfg.rms_decay, eps=cfg.rms_eps)
     assert isinstance(state.actor_opt, PreconditionedSGLDState)
-    updates, _ = tx.update(grads, state.actor_opt)
+    updates, after = tx.update(grads, state.actor_opt)
     expected = optax.apply_updates(state.actor, updates)
     for got, want in zip(jax.tree_util.tree_leaves(new.actor), jax.tree_util.tree_leaves(expected)):
         np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-7)
     np.testing.assert_allclose(metrics["beta_t"], cfg.beta, rtol=1e-6)  # t = 1
+    # The logged noise/drift ratio, by hand from eqs. (5)–(7) at t = 1 (β_1 = β).
+    g_tilde = np.asarray(grads, np.float64) / cfg.beta
+    c = np.sqrt(np.asarray(after.nu, np.float64) + cfg.rms_eps)
+    drift = -cfg.actor_lr * g_tilde / c
+    noise = np.asarray(updates, np.float64) - drift
+    np.testing.assert_allclose(metrics["langevin_noise_ratio"],
+                               np.linalg.norm(noise) / np.linalg.norm(drift), rtol=1e-3)
 
 
 def test_ddpg_is_one_critic_no_smoothing_no_delay():
@@ -136,6 +143,16 @@ def test_presets_match_the_paper():
         assert cfg.actor_optimizer == ("rmsprop" if name in "ab" else "langevin")
         assert cfg.exploration == {"a": "gaussian", "b": "param", "c": "none",
                                    "d": "gaussian", "e": "param"}[name]
+        # Identical non-exploration settings: the same actor network in all five.
+        assert cfg.layer_norm is True
+        if cfg.exploration == "param":  # σ₀ = δ at every grid point (Baselines' convention)
+            for delta in (0.001, 0.5):
+                c = dataclasses.replace(cfg, param_noise_target=delta)
+                agent = make_td3(dataclasses.replace(c, **SMALL), OBS, ACT)
+                state = agent.init(jax.random.key(0))
+                np.testing.assert_allclose(state.param_noise.stddev, delta, rtol=1e-6)
+    with pytest.raises(ValueError, match="exploration_sigma may be null"):
+        dataclasses.replace(agent_config("td3", "a"), exploration_sigma=None)
     with pytest.raises(ValueError, match="td3-ald configuration"):
         agent_config("td3", "c")
 

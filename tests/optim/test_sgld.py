@@ -12,7 +12,7 @@ import pytest
 import pglab.theory  # noqa: F401  (float64 mode, as in the rest of the suite)
 from pglab.optim import (
     PreconditionedSGLDState, SGLDState, annealed_inverse_temperature, langevin_noise,
-    preconditioned_sgld, sgld,
+    preconditioned_sgld, preconditioned_sgld_terms, sgld,
 )
 
 
@@ -100,7 +100,7 @@ def test_sgld_stationary_law_on_quadratic():
     np.testing.assert_allclose(np.diag(cov), var_theory, rtol=0.08)
 
 
-# (3) preconditioned SGLD against an independent numpy implementation of eqs. 5–7 ------------
+# (3) preconditioned SGLD against an independent numpy implementation of eqs. 5–7 (update (5), accumulator (6), preconditioner (7)) ------------
 
 @pytest.mark.parametrize("rms_decay", [0.0, 0.9, 0.999])
 def test_preconditioned_sgld_matches_numpy_reference(rms_decay):
@@ -120,16 +120,24 @@ def test_preconditioned_sgld_matches_numpy_reference(rms_decay):
     for t in range(1, steps + 1):
         beta_t = beta * t ** (-r)
         g = grad(p_np)
+        drift_np, noise_np = {}, {}
         for k in p_np:
             gt = g[k] / beta_t                                          # g̃_t
-            f_np[k] = rms_decay * f_np[k] + (1 - rms_decay) * gt * gt   # (5)
-            C = np.sqrt(f_np[k] + delta)                                # (6)
-            p_np[k] = p_np[k] - eta * gt / C + np.sqrt(2 * eta) * C ** -0.5 * xis[t - 1][k]
-        u, state = opt.update(grad(p_jx), state)
+            f_np[k] = rms_decay * f_np[k] + (1 - rms_decay) * gt * gt   # (6)
+            C = np.sqrt(f_np[k] + delta)                                # (7)
+            drift_np[k] = -eta * gt / C
+            noise_np[k] = np.sqrt(2 * eta) * C ** -0.5 * xis[t - 1][k]
+            p_np[k] = p_np[k] + drift_np[k] + noise_np[k]               # (5)
+        g_jx = grad(p_jx)
+        u, new_state = opt.update(g_jx, state)
+        drift, noise = preconditioned_sgld_terms(g_jx, state, new_state, eta, beta, r, delta)
+        state = new_state
         p_jx = optax.apply_updates(p_jx, u)
         for k in p_np:
             np.testing.assert_allclose(p_jx[k], p_np[k], rtol=1e-10, atol=1e-12)
             np.testing.assert_allclose(state.nu[k], f_np[k], rtol=1e-10, atol=1e-12)
+            np.testing.assert_allclose(drift[k], drift_np[k], rtol=1e-10, atol=1e-12)
+            np.testing.assert_allclose(noise[k], noise_np[k], rtol=1e-10, atol=1e-12)
     assert isinstance(state, PreconditionedSGLDState) and int(state.count) == steps
 
 

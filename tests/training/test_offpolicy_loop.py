@@ -303,3 +303,30 @@ def test_updates_on_their_own_thread_give_the_same_numbers(tmp_path, monkeypatch
             if jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key):
                 x, y = jax.random.key_data(x), jax.random.key_data(y)
             np.testing.assert_array_equal(x, y)
+
+
+def test_no_random_warm_up_collects_with_the_policy_from_the_first_step(tmp_path):
+    """random_steps=0 (Baselines' DDPG: no warm-up): every action before the first update is
+    the policy's own (here noiseless, so exactly μ_θ(s)); random_steps=None keeps TD3's
+    uniform warm-up for learning_starts steps."""
+    from pglab.data import ReplayBuffer
+
+    loop = LoopConfig(steps=100, learning_starts=100, random_steps=0, eval_every=100,
+                      eval_episodes=1, max_episode_steps=60, log_every=100)
+    s = spec(tmp_path / "policy", [0], loop=loop, exploration="none")
+    train(s, quiet=True)
+    step, state = final_params(tmp_path / "policy", s)
+    buf = ReplayBuffer.load(latest_checkpoint(tmp_path / "policy" / "checkpoints")[1]
+                            / "replay.npz")
+    assert step == 100 and len(buf) == 100
+    progs = programs(s.algo, s.agent, 3, 1)
+    mu = np.asarray(progs.act(progs.raw(jax.tree_util.tree_map(lambda x: x[None], state)),
+                              buf.obs[None, :100]))[0]
+    np.testing.assert_allclose(buf.action[:100], mu, rtol=1e-5, atol=1e-6)
+
+    s = spec(tmp_path / "random", [0], loop=dataclasses.replace(loop, random_steps=None),
+             exploration="none")
+    train(s, quiet=True)
+    buf = ReplayBuffer.load(latest_checkpoint(tmp_path / "random" / "checkpoints")[1]
+                            / "replay.npz")
+    assert np.abs(buf.action[:100] - mu).max() > 0.1   # uniform actions, not the policy's

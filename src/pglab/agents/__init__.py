@@ -63,10 +63,16 @@ ALGORITHMS: dict[str, Algorithm] = {
 }
 
 # Shared settings of the TD3-ALD paper's experiments (theory.md §10): (64, 64) tanh actor
-# and critics, critic Adam 1e-3, τ = 0.001, TD3's target noise, clip and delay; the actor
-# learning rate is TD3's 1e-3 with γ_rms = 0.99, δ = 1e-8 (the paper's main text is silent).
+# and critics, critic Adam 1e-3, τ = 0.001, TD3's target noise, clip and delay. The paper's
+# main text is silent on the rest; pglab's choices: actor learning rate 1e-3 (TD3's), γ_rms
+# = 0.99, δ = 1e-8, and LayerNorm after each actor hidden layer in all five configurations
+# ("the hyperparameters that are not related to exploration are identical across all the
+# algorithms"; OpenAI Baselines' DDPG, the paper's codebase, has --layer-norm on by default
+# for every exploration type). Parameter noise starts at σ₀ = δ (exploration_sigma=None),
+# as Baselines' adaptive-param_δ does.
 _PAPER = dict(actor_hidden=(64, 64), critic_hidden=(64, 64), activation="tanh",
-              critic_lr=1e-3, actor_lr=1e-3, tau=0.001, rms_decay=0.99, rms_eps=1e-8)
+              critic_lr=1e-3, actor_lr=1e-3, tau=0.001, rms_decay=0.99, rms_eps=1e-8,
+              actor_layer_norm=True)
 
 
 class Preset(NamedTuple):
@@ -81,7 +87,7 @@ PRESETS: dict[str, Preset] = {
                      exploration_sigma=0.1)),
     "b": Preset("td3", "TD3 + adaptive parameter noise, RMSProp actor",
                 dict(_PAPER, actor_optimizer="rmsprop", exploration="param",
-                     exploration_sigma=0.2, param_noise_target=0.2)),
+                     exploration_sigma=None, param_noise_target=0.2)),
     "c": Preset("td3-ald", "TD3-ALD without exploration noise",
                 dict(_PAPER, actor_optimizer="langevin", exploration="none", beta=1e-4)),
     "d": Preset("td3-ald", "TD3-ALD + Gaussian action noise",
@@ -89,7 +95,7 @@ PRESETS: dict[str, Preset] = {
                      exploration_sigma=0.1, beta=1e-4)),
     "e": Preset("td3-ald", "TD3-ALD + adaptive parameter noise",
                 dict(_PAPER, actor_optimizer="langevin", exploration="param",
-                     exploration_sigma=0.2, param_noise_target=0.2, beta=1e-4)),
+                     exploration_sigma=None, param_noise_target=0.2, beta=1e-4)),
 }
 
 

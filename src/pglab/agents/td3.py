@@ -29,6 +29,7 @@ from pglab.exploration import (GaussianActionNoise, OrnsteinUhlenbeckNoise, acti
                                adapted_stddev, perturb_params)
 from pglab.losses import clipped_double_q_target, smoothed_target_action
 from pglab.networks import ACTIVATIONS, DeterministicActor, EnsembleCritic, flat_module
+from pglab.optim.sgld import annealed_inverse_temperature, preconditioned_sgld_terms
 
 EXPLORATION = ("none", "gaussian", "ou", "param")
 ACTOR_OPTIMIZERS = ("adam", "rmsprop", "langevin")
@@ -40,10 +41,14 @@ class TD3Config:
 
     Sources: Fujimoto, van Hoof, Meger (2018), arXiv 1802.09477, §6.1 and Appendix C
     (architecture, Adam 1e-3, batch 100, τ = 0.005, N(0, 0.1) exploration, σ̃ = 0.2, c = 0.5,
-    d = 2, 10k random warm-up steps on HalfCheetah/Ant and 1k elsewhere). Langevin fields:
-    Kamalaruban et al. ("Reinforcement Learning with Langevin Dynamics") §3, eqs. 5–7, 12;
-    r = 0.25 is theirs, γ_rms = 0.99 and δ = 1e-8 are theory.md §10's choice where the paper's
-    main text is silent. Parameter noise: Plappert et al. (2017), arXiv 1706.01905.
+    d = 2). The random warm-up is the loop's (`LoopConfig.learning_starts`/`random_steps`;
+    the paper: 10k steps on HalfCheetah/Ant and 1k elsewhere; pglab's default 10k
+    everywhere). Langevin fields: Kamalaruban et al. ("Reinforcement Learning with Langevin
+    Dynamics") §3, eqs. 5–7, 12; r = 0.25 is theirs. γ_rms = 0.99 and δ = 1e-8 (inside the
+    square root, accumulator from 0) are pglab's own choice where the paper's main text is
+    silent — not Baselines' (A2C: decay 0.99, ε = 1e-5) nor TF1's (decay 0.9, ε = 1e-10,
+    accumulator from 1); theory.md §10. Parameter noise: Plappert et al. (2017),
+    arXiv 1706.01905.
     """
 
     actor_hidden: tuple[int, ...] = (400, 300)
@@ -82,8 +87,9 @@ class TD3Config:
     """Critic updates per actor/target update d (TD3: 2; DDPG: 1)."""
     exploration: str = "gaussian"
     """Collection noise: none, gaussian, ou (Ornstein–Uhlenbeck) or param (adaptive parameter noise)."""
-    exploration_sigma: float = 0.1
-    """σ of Gaussian/OU action noise in half-ranges, or σ₀ of parameter noise (TD3: 0.1)."""
+    exploration_sigma: float | None = 0.1
+    """σ of Gaussian/OU action noise in half-ranges, or σ₀ of parameter noise (TD3: 0.1);
+    None (parameter noise only): σ₀ = param_noise_target, Baselines' adaptive-param_δ."""
     ou_theta: float = 0.15
     """OU mean reversion θ (Lillicrap et al.: 0.15)."""
     ou_dt: float = 1e-2
@@ -116,14 +122,26 @@ class TD3Config:
         check_real("noise_clip", self.noise_clip, 0, None)
         check_int("policy_delay", self.policy_delay, 1)
         check_choice("exploration", self.exploration, EXPLORATION)
-        check_real("exploration_sigma", self.exploration_sigma, 0, None,
-                   lo_open=self.exploration == "param")
+        if self.exploration_sigma is None:
+            if self.exploration != "param":
+                raise ValueError("exploration_sigma may be null (σ₀ = param_noise_target) "
+                                 f"only with exploration=param, not {self.exploration!r}")
+        else:
+            check_real("exploration_sigma", self.exploration_sigma, 0, None,
+                       lo_open=self.exploration == "param")
         check_real("ou_theta", self.ou_theta, 0, None)
         check_real("ou_dt", self.ou_dt, 0, None, lo_open=True)
         check_real("param_noise_target", self.param_noise_target, 0, None, lo_open=True)
         check_int("param_noise_adapt_every", self.param_noise_adapt_every, 1)
         check_real("param_noise_coefficient", self.param_noise_coefficient, 1, None,
                    lo_open=True)
+
+    @property
+    def initial_param_noise(self) -> float:
+        """σ₀ of parameter noise: exploration_sigma, or δ where that is None."""
+        if self.exploration_sigma is None:
+            return self.param_noise_target
+        return self.exploration_sigma
 
     @property
     def layer_norm(self) -> bool:
@@ -162,6 +180,7 @@ class TD3Hyper(NamedTuple):
 
     beta: jax.Array                 # Langevin temperature β at t = 1
     exploration_sigma: jax.Array    # σ₀ of parameter noise (action noise lives on the host)
+    #                                 (`TD3Config.initial_param_noise`: δ where σ₀ is tied)
     param_noise_target: jax.Array   # δ of the parameter-noise adaptation
 
 
@@ -169,7 +188,7 @@ TRACED_FIELDS = TD3Hyper._fields
 
 
 def td3_hyper(cfg: TD3Config) -> TD3Hyper:
-    return TD3Hyper(f32(cfg.beta), f32(cfg.exploration_sigma), f32(cfg.param_noise_target))
+    return TD3Hyper(f32(cfg.beta), f32(cfg.initial_param_noise), f32(cfg.param_noise_target))
 
 
 class TD3State(NamedTuple):
@@ -259,8 +278,14 @@ def make_td3(cfg: TD3Config, obs_dim: int, act_dim: int) -> Agent:
         actor = optax.apply_updates(state.actor, updates)
         metrics = {**metrics, "actor_loss": loss}
         if langevin:
-            metrics["beta_t"] = state.hyper.beta * jnp.maximum(actor_opt.count, 1).astype(
-                jnp.float32) ** (-cfg.anneal_r)
+            metrics["beta_t"] = state.hyper.beta * annealed_inverse_temperature(
+                1.0, cfg.anneal_r)(actor_opt.count).astype(jnp.float32)
+            drift, noise = preconditioned_sgld_terms(grads, state.actor_opt, actor_opt,
+                                                     cfg.actor_lr, 1.0, cfg.anneal_r,
+                                                     cfg.rms_eps)
+            # RMS(noise) / RMS(drift) of this step: ≫ 1 is a random walk, ≪ 1 plain RMSProp.
+            metrics["langevin_noise_ratio"] = jnp.sqrt(
+                jnp.sum(noise ** 2) / jnp.maximum(jnp.sum(drift ** 2), 1e-30))
         return state._replace(
             actor=actor, actor_opt=actor_opt,
             target_actor=polyak(state.target_actor, actor, cfg.tau),

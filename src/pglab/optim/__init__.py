@@ -4,7 +4,7 @@ NPG/TRPO (theory.md §8)."""
 
 from pglab.optim.sgld import (
     PreconditionedSGLDState, SGLDState, annealed_inverse_temperature, langevin_noise,
-    preconditioned_sgld, sgld,
+    preconditioned_sgld, preconditioned_sgld_terms, sgld,
 )
 from pglab.optim.trust_region import (
     LineSearchResult, backtracking_line_search, conjugate_gradient, fisher_vector_product,
@@ -13,7 +13,7 @@ from pglab.optim.trust_region import (
 
 __all__ = [
     "PreconditionedSGLDState", "SGLDState", "annealed_inverse_temperature", "langevin_noise",
-    "preconditioned_sgld", "sgld",
+    "preconditioned_sgld", "preconditioned_sgld_terms", "sgld",
     "LineSearchResult", "backtracking_line_search", "conjugate_gradient",
     "fisher_vector_product", "natural_step", "tree_vdot",
 ]

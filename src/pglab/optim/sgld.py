@@ -11,10 +11,12 @@ parameters, θ_{t+1} = θ_t + u_t. For plain SGLD (TD3-ALD paper eq. 4)
 
     u_t = −η_t (1/β_t) g_t + √(2η_t) ξ_t,        ξ_t ~ N(0, I),
 
-and for preconditioned SGLD (eqs. 5–7), with g̃_t = (1/β_t) g_t,
+and for preconditioned SGLD (the paper numbers the update (5), the accumulator (6) and the
+preconditioner (7)), with g̃_t = (1/β_t) g_t,
 
-    f_t = γ_rms f_{t−1} + (1 − γ_rms) g̃_t ⊙ g̃_t,   C_t = diag(√(f_t + δ)),
-    u_t = −η_t C_t⁻¹ g̃_t + √(2η_t) C_t^(−1/2) ξ_t.
+    u_t = −η_t C_t⁻¹ g̃_t + √(2η_t) C_t^(−1/2) ξ_t,                  (5)
+    f_t = γ_rms f_{t−1} + (1 − γ_rms) g̃_t ⊙ g̃_t,                     (6)
+    C_t = diag(√(f_t + δ)).                                           (7)
 
 To *maximise* an objective J — as TD3-ALD's actor does with the DPG estimate of J_b
 (eq. 12) — pass ``g = −∇J`` (i.e. differentiate the loss −J); the update then becomes
@@ -56,7 +58,7 @@ ScalarOrSchedule = Union[float, Callable[[jax.Array], jax.Array]]
 
 __all__ = [
     "SGLDState", "PreconditionedSGLDState", "annealed_inverse_temperature",
-    "langevin_noise", "sgld", "preconditioned_sgld",
+    "langevin_noise", "sgld", "preconditioned_sgld", "preconditioned_sgld_terms",
 ]
 
 
@@ -283,7 +285,9 @@ def preconditioned_sgld(learning_rate: ScalarOrSchedule, beta: float, anneal_r: 
             already made (0 on the first update).
         beta: β > 0, the (inverse) temperature at t = 1.
         anneal_r: r ∈ [0, 1] in β_t = β t^(−r); 0 disables annealing.
-        rms_decay: γ_rms ∈ [0, 1), the accumulator's decay (the baselines use 0.99).
+        rms_decay: γ_rms ∈ [0, 1), the accumulator's decay (pglab's choice 0.99; the
+            paper does not give it: OpenAI Baselines' A2C uses 0.99 with ε = 1e-5, TF1's
+            RMSPropOptimizer 0.9 with ε = 1e-10 and the accumulator starting at 1).
         eps: δ ≥ 0, added to f_t inside the square root.
         seed: an int seed or a typed PRNG key for the noise.
 
@@ -329,10 +333,10 @@ def preconditioned_sgld(learning_rate: ScalarOrSchedule, beta: float, anneal_r: 
         def leaf(g, nu, n):
             dtype = g.dtype
             g_tilde = inv_beta_t.astype(dtype) * g                                  # g̃_t
-            nu = (rms_decay * nu + (1.0 - rms_decay) * g_tilde * g_tilde).astype(dtype)  # (5)
-            c_inv = jax.lax.rsqrt(nu + jnp.asarray(eps, dtype))                   # C_t⁻¹ (6)
+            nu = (rms_decay * nu + (1.0 - rms_decay) * g_tilde * g_tilde).astype(dtype)  # (6)
+            c_inv = jax.lax.rsqrt(nu + jnp.asarray(eps, dtype))                   # C_t⁻¹ (7)
             u = -eta.astype(dtype) * c_inv * g_tilde + sqrt_2eta.astype(dtype) * jnp.sqrt(c_inv) * n
-            return u, nu                                                          # (7)
+            return u, nu                                                          # (5)
 
         flat_g, treedef = jax.tree_util.tree_flatten(updates)
         flat_nu = treedef.flatten_up_to(state.nu)
@@ -343,3 +347,38 @@ def preconditioned_sgld(learning_rate: ScalarOrSchedule, beta: float, anneal_r: 
         return new_updates, PreconditionedSGLDState(count=count_inc, key=key, nu=new_nu)
 
     return optax.GradientTransformation(init_fn, update_fn)
+
+
+def preconditioned_sgld_terms(grads: optax.Updates, state_before: PreconditionedSGLDState,
+                              state_after: PreconditionedSGLDState,
+                              learning_rate: ScalarOrSchedule, beta: float,
+                              anneal_r: float = 0.25, eps: float = 1e-8
+                              ) -> tuple[optax.Updates, optax.Updates]:
+    """The drift −η C⁻¹g̃ and the noise √(2η) C^(−1/2) ξ of one `preconditioned_sgld` step.
+
+    Their sum is the update that step returned (eq. 5). Both are recomputed from the step's
+    inputs — the accumulator of ``state_after`` and the noise drawn from ``state_before``'s
+    key by the same rule — rather than by subtracting one from the update, which would lose
+    the small term to float32 rounding where the other dominates. Used to log how much of
+    TD3-ALD's actor step is Langevin noise at a given β.
+
+    Args:
+        grads: the gradient the step received.
+        state_before, state_after: the optimiser state before and after the step.
+        learning_rate, beta, anneal_r, eps: the transformation's arguments.
+    """
+    eta = _learning_rate_at(learning_rate, state_before.count)
+    inv_beta_t = 1.0 / annealed_inverse_temperature(beta, anneal_r)(state_after.count)
+    xi = langevin_noise(jax.random.split(state_before.key)[1], grads)
+    sqrt_2eta = jnp.sqrt(2.0 * eta)
+
+    def drift(g, nu):
+        c_inv = jax.lax.rsqrt(nu + jnp.asarray(eps, g.dtype))
+        return -eta.astype(g.dtype) * c_inv * (inv_beta_t.astype(g.dtype) * g)
+
+    def noise(g, nu, n):
+        c_inv = jax.lax.rsqrt(nu + jnp.asarray(eps, g.dtype))
+        return sqrt_2eta.astype(g.dtype) * jnp.sqrt(c_inv) * n
+
+    return (jax.tree_util.tree_map(drift, grads, state_after.nu),
+            jax.tree_util.tree_map(noise, grads, state_after.nu, xi))

@@ -116,8 +116,13 @@ def scaled_warmup(loop: Any, scale: float) -> Any:
     ls = getattr(loop, "learning_starts", None)
     if ls is None or scale >= 1:
         return loop
-    return dataclasses.replace(loop, learning_starts=min(
-        ls, max(math.ceil(scale * ls), math.ceil(loop.steps / 10))))
+
+    def shrink(n: int) -> int:
+        return min(n, max(math.ceil(scale * n), math.ceil(loop.steps / 10)))
+
+    rs = loop.random_steps
+    return dataclasses.replace(loop, learning_starts=shrink(ls),
+                               random_steps=None if rs is None else shrink(rs))
 
 
 def write_plan(plan: Plan) -> None:

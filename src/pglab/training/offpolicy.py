@@ -8,7 +8,8 @@ so seed s of a multi-seed run follows the same path as a single-seed run of s; o
 floating-point rounding of batched vs unbatched kernels can differ.
 
 Order within a step (Fujimoto et al.'s `main.py`): act (uniformly random for the first
-``learning_starts`` steps), step the env, store, then train once ``t >= learning_starts``.
+``random_steps`` steps, by default ``learning_starts``), step the env, store, then train
+once ``t >= learning_starts``.
 Evaluations run every ``eval_every`` steps (and at step 0) on separate envs whose episodes
 are seeded with ``seed + eval_seed_offset`` at each evaluation, with the noiseless policy.
 """
@@ -92,7 +93,11 @@ class LoopConfig(RunProtocol):
     update per env step)."""
 
     learning_starts: int = 10_000
-    """Uniformly random actions and no updates for this many steps (TD3: 10k; 1k on small tasks)."""
+    """No updates for this many steps (TD3: 10k; 1k on small tasks)."""
+    random_steps: int | None = None
+    """Uniformly random actions for this many steps, then the (noisy) policy; None means
+    learning_starts, TD3's coupling. 0: the policy acts from the first step, as in OpenAI
+    Baselines' DDPG (no random warm-up)."""
     buffer_size: int = 1_000_000
     """Replay capacity in transitions."""
     train_freq: int = 1
@@ -107,10 +112,16 @@ class LoopConfig(RunProtocol):
     def __post_init__(self):
         super().__post_init__()
         check_int("learning_starts", self.learning_starts, 0)
+        if self.random_steps is not None:
+            check_int("random_steps", self.random_steps, 0)
         check_int("buffer_size", self.buffer_size, 1)
         check_int("train_freq", self.train_freq, 1)
         check_int("gradient_steps", self.gradient_steps, 1)
         check_int("log_every", self.log_every, 1)
+
+    @property
+    def random_action_steps(self) -> int:
+        return self.learning_starts if self.random_steps is None else self.random_steps
 
 
 @dataclass(frozen=True)
@@ -649,6 +660,13 @@ def _train_group(members: list[Member], start: int, env_spec, quiet: bool,
     if start == 0:
         do_eval(0)
     n_lanes, act_dim = len(lanes), env_spec.act_dim
+    random_steps = loop.random_action_steps
+    if pending_action is None and start >= random_steps:
+        # No random warm-up: the policy chooses the very first action (of a fresh episode).
+        obs0 = np.stack([lane.obs for lane in lanes]).astype(np.float32)
+        states, action, _ = progs.step(states, None, obs0, np.ones(len(lanes), bool), (),
+                                       np.bool_(False))
+        pending_action = np.asarray(action)
     done_mask = np.zeros(n_lanes, bool)
     g, batch_size = loop.gradient_steps, spec.agent.batch_size
     # Two minibatch arrays, used in turn: an update may still be reading one while the host
@@ -669,7 +687,7 @@ def _train_group(members: list[Member], start: int, env_spec, quiet: bool,
         desc = f"{spec.algo} {spec.env_id} {len(lanes)} lanes"
     with training_progress(desc, loop.steps, start, quiet) as progress:
         for t in range(start, loop.steps):
-            if t < loop.learning_starts or pending_action is None:
+            if t < random_steps or pending_action is None:
                 actions = np.stack([lane.rng.uniform(-1.0, 1.0, act_dim) for lane in lanes]
                                    ).astype(np.float32)
             else:
@@ -682,7 +700,7 @@ def _train_group(members: list[Member], start: int, env_spec, quiet: bool,
             n = t + 1
             train_now = t >= loop.learning_starts and (t - loop.learning_starts) % \
                 loop.train_freq == 0
-            if train_now or (loop.learning_starts <= n < loop.steps):
+            if train_now or (random_steps <= n < loop.steps):
                 flags: tuple[bool, ...] = ()
                 batch = None
                 adapt = False

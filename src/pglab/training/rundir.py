@@ -33,7 +33,7 @@ __all__ = ["EVAL_COLUMNS", "TRAIN_COLUMNS", "ONPOLICY_TRAIN_COLUMNS", "CSVLog", 
 EVAL_COLUMNS = ("step", "return_mean", "return_std", "episode_length_mean", "wall_time")
 TRAIN_COLUMNS = ("step", "episodes", "episode_return_mean", "episode_length_mean",
                  "critic_loss", "actor_loss", "q_mean", "alpha", "entropy", "beta_t",
-                 "action_noise_sigma", "param_noise_stddev", "param_noise_distance",
+                 "langevin_noise_ratio", "action_noise_sigma", "param_noise_stddev", "param_noise_distance",
                  "steps_per_second", "wall_time")
 # train.csv of the on-policy agents: one row per rollout and update.
 ONPOLICY_TRAIN_COLUMNS = ("step", "iteration", "episodes", "episode_return_mean",
