@@ -1,4 +1,5 @@
-"""Aggregation: final scores, IQM (hand values and scipy), stratified bootstrap, normalisation."""
+"""Aggregation: final scores, IQM (hand values and scipy), probability of improvement,
+performance profiles, stratified bootstrap, normalisation."""
 
 import numpy as np
 import pytest
@@ -10,6 +11,8 @@ from pglab.results.aggregate import (
     interquartile_mean,
     normalize_per_task,
     per_task_bounds,
+    performance_profile,
+    probability_of_improvement,
     stratified_bootstrap_ci,
 )
 
@@ -25,27 +28,68 @@ def test_final_score_is_mean_of_last_k():
 
 
 def test_iqm_hand_values():
-    # n = 5: masses [0,.2],[.2,.4],...; [¼, ¾] keeps .15, .2, .15 of x_(2), x_(3), x_(4).
-    assert interquartile_mean([100.0, 3.0, 1.0, 4.0, 2.0]) == pytest.approx(
-        (0.15 * 2 + 0.2 * 3 + 0.15 * 4) / 0.5)
-    # n = 7: x_(2) and x_(6) count ¼ each, x_(3..5) fully: (¼·1 + 2 + 3 + 4 + ¼·10) / 3.5.
+    # rliable's IQM is scipy's trim_mean(·, 0.25): ⌊n/4⌋ whole values dropped per end.
+    assert interquartile_mean([100.0, 3.0, 1.0, 4.0, 2.0]) == pytest.approx(3.0)  # (2+3+4)/3
     x7 = [0.0, 1.0, 2.0, 3.0, 4.0, 10.0, 100.0]
-    assert interquartile_mean(x7) == pytest.approx((0.25 * 1 + 9 + 0.25 * 10) / 3.5)
-    # ... which is not scipy's trim_mean (it drops int(7/4) = 1 whole value per end).
-    assert scipy.stats.trim_mean(x7, 0.25) == pytest.approx(4.0)
+    assert interquartile_mean(x7) == pytest.approx((1 + 2 + 3 + 4 + 10) / 5)
+    assert interquartile_mean(list(range(8))) == pytest.approx((2 + 3 + 4 + 5) / 4)
     assert interquartile_mean([3.0]) == 3.0
     assert interquartile_mean([1.0, 5.0]) == pytest.approx(3.0)
-    assert interquartile_mean(np.full((3, 5), 0.7)) == 0.7
+    assert interquartile_mean(np.full((3, 5), 0.7)) == pytest.approx(0.7)
     with pytest.raises(ValueError):
         interquartile_mean([])
     with pytest.raises(ValueError, match="non-finite"):
         interquartile_mean([1.0, np.nan])
 
 
-@pytest.mark.parametrize("n", [4, 8, 12, 40])
-def test_iqm_equals_scipy_trim_mean_when_n_divisible_by_4(n, rng):
-    x = rng.standard_normal((n // 4, 4)) ** 3  # skewed, any shape is flattened
+@pytest.mark.parametrize("n", [4, 5, 7, 15, 40])
+def test_iqm_equals_scipy_trim_mean(n, rng):
+    x = rng.standard_normal((n, 1)) ** 3  # skewed, any shape is flattened
     assert interquartile_mean(x) == pytest.approx(scipy.stats.trim_mean(x, 0.25, axis=None))
+
+
+def test_probability_of_improvement_by_hand():
+    # One task: pairs (x, y) over {1, 3} × {2, 3}: 1<2, 1<3, 3>2, 3=3 → (1 + ½) / 4.
+    assert probability_of_improvement([1.0, 3.0], [2.0, 3.0]) == pytest.approx(1.5 / 4)
+    # Two tasks, averaged: task 0 always wins (1), task 1 always loses (0) → ½.
+    x = np.array([[5.0, 0.0], [6.0, 1.0]])
+    y = np.array([[1.0, 2.0], [2.0, 3.0], [np.nan, 4.0]])   # missing run on task 0
+    assert probability_of_improvement(x, y) == pytest.approx(0.5)
+    assert probability_of_improvement(y, x) == pytest.approx(0.5)
+    # Against scipy's Mann–Whitney U on random data: P = U / (n m).
+    rng = np.random.default_rng(0)
+    a, b = rng.normal(size=7), rng.normal(0.5, size=5)
+    u = scipy.stats.mannwhitneyu(a, b).statistic
+    assert probability_of_improvement(a, b) == pytest.approx(u / 35)
+    assert probability_of_improvement(a, b) + probability_of_improvement(b, a) == \
+        pytest.approx(1.0)
+    with pytest.raises(ValueError, match="tasks"):
+        probability_of_improvement(np.ones((2, 2)), np.ones((2, 3)))
+
+
+def test_performance_profile_by_hand_and_its_interval():
+    z = np.array([[0.1, 0.9], [0.5, np.nan], [0.7, 0.3]])   # 5 finite scores
+    np.testing.assert_allclose(performance_profile(z, [0.0, 0.3, 0.5, 0.95]),
+                               [1.0, 3 / 5, 2 / 5, 0.0])
+    taus = np.linspace(0, 1, 11)
+    point, lo, hi = stratified_bootstrap_ci(
+        z, lambda s: performance_profile(s, taus), reps=300, seed=1)
+    assert point.shape == lo.shape == hi.shape == (11,)
+    assert np.all(lo <= point + 1e-12) and np.all(point <= hi + 1e-12)
+    assert np.all(np.diff(point) <= 0)       # a survival function of the scores
+
+
+def test_paired_bootstrap_resamples_each_side_independently():
+    rng = np.random.default_rng(2)
+    x, y = rng.normal(1.0, size=(5, 3)), rng.normal(size=(5, 3))
+    point, lo, hi = stratified_bootstrap_ci((x, y), probability_of_improvement, reps=400,
+                                            seed=0)
+    assert point == pytest.approx(probability_of_improvement(x, y))
+    assert 0.0 <= lo <= point <= hi <= 1.0 and hi - lo > 0.05
+    # Identical inputs on both sides still resample independently, so the interval is wide
+    # around ½ rather than the single point ½.
+    p, l, h = stratified_bootstrap_ci((x, x), probability_of_improvement, reps=400, seed=0)
+    assert p == pytest.approx(0.5) and l < 0.45 and h > 0.55
 
 
 def test_bootstrap_ci_contains_point_and_is_deterministic(rng):

@@ -207,13 +207,52 @@ def test_aggregate_iqm_and_ci(report):
     assert float(rows["ppo"]["iqm"]) == pytest.approx(np.mean(z))
 
 
+def test_probability_of_improvement_by_hand(report):
+    _, out = report
+    rows = {(r["x"], r["y"]): r for r in read_csv(out / "probability_of_improvement.csv")}
+    # Default pairs: every later configuration against every earlier one; sac has no scores.
+    assert set(rows) == {("td3-ald", "td3"), ("ppo", "td3"), ("ppo", "td3-ald"),
+                         ("sac", "td3"), ("sac", "td3-ald"), ("sac", "ppo")}
+    assert rows[("sac", "td3")]["p_improvement"] == ""
+    # td3-ald vs td3 at their per-task bests. EnvA: 90 vs 100 → td3 wins all 9 pairs.
+    # EnvB: td3-ald 95 (seed 2 partial: 6 evaluations, final 95·4/9 + 1) vs td3 80: the two
+    # full seeds beat every td3 seed, the partial one loses to all → 6/9.
+    r = rows[("td3-ald", "td3")]
+    assert float(r["p_improvement"]) == pytest.approx((0 + 6 / 9) / 2)
+    assert float(r["ci_low"]) <= float(r["p_improvement"]) <= float(r["ci_high"])
+    assert r["tasks"] == "2"
+
+
+def test_performance_profiles_by_hand(report):
+    _, out = report
+    rows = [r for r in read_csv(out / "performance_profiles.csv") if r["config"] == "ppo"]
+    lo = {"EnvA-v0": final(20.0, 0), "EnvB-v0": final(10.0, 0)}
+    hi = {"EnvA-v0": final(100.0, 2), "EnvB-v0": final(95.0, 1)}
+    z = np.array([(final(lv, 0) - lo[e]) / (hi[e] - lo[e]) for e, lv in zip(ENVS, (40.0, 50.0))])
+    assert len(rows) == 51
+    for r in rows:
+        assert float(r["fraction"]) == pytest.approx(np.mean(z > float(r["tau"])))
+    assert (out / "performance_profiles.png").is_file()
+    assert not [r for r in read_csv(out / "performance_profiles.csv") if r["config"] == "sac"]
+
+
+def test_compare_names_pairs_and_rejects_unknown_configs(tmp_path):
+    sweep = make_sweep(tmp_path / "s")
+    write_report(sweep, last_k=LAST_K, compare=[("td3", "ppo")])
+    rows = read_csv(sweep / "report" / "probability_of_improvement.csv")
+    assert [(r["x"], r["y"]) for r in rows] == [("td3", "ppo")]
+    with pytest.raises(ValueError, match="'nope' is not a configuration"):
+        write_report(sweep, last_k=LAST_K, compare=[("nope", "td3")])
+
+
 def test_markdown_links_every_png_and_names_every_section(report):
     _, out = report
     md = (out / "report.md").read_text()
     for section in ("# Sweep report: unit", "## Method", "## Best grid point per task",
                     "## Learning curves of the best grid point per task",
                     "## Sensitivity to the grid", "## Best grid point across all tasks",
-                    "## Aggregate comparison across tasks"):
+                    "## Aggregate comparison across tasks", "## Probability of improvement",
+                    "## Performance profiles"):
         assert section in md
     linked = set(re.findall(r"!\[[^\]]*\]\(([^)]+\.png)\)", md))
     assert linked == {p.name for p in out.glob("*.png")}

@@ -3,7 +3,8 @@
 Scores of several configurations on several tasks are made comparable by a per-task min–max
 normalisation; the interquartile mean (IQM) of the normalised scores, with a percentile
 interval from a bootstrap that resamples runs within each task, is the headline aggregate
-recommended by Agarwal et al. (2021). Pure numpy.
+recommended by Agarwal et al. (2021), with the probability of improvement and performance
+profiles beside it. Definitions follow rliable's. numpy and scipy.
 
 References:
     Agarwal, Schwarzer, Castro, Courville, Bellemare, "Deep Reinforcement Learning at the
@@ -14,11 +15,13 @@ References:
 from __future__ import annotations
 
 from collections.abc import Callable, Hashable, Mapping
+from typing import Any
 
 import numpy as np
 
-__all__ = ["final_score", "interquartile_mean", "stratified_bootstrap_ci",
-           "per_task_bounds", "normalize_per_task", "ZERO_RANGE_SCORE"]
+__all__ = ["final_score", "interquartile_mean", "probability_of_improvement",
+           "performance_profile", "stratified_bootstrap_ci", "per_task_bounds",
+           "normalize_per_task", "ZERO_RANGE_SCORE"]
 
 # Normalised score given to every run of a task on which all runs scored the same: such a task
 # does not tell configurations apart, so it gets the middle of [0, 1] rather than looking like
@@ -55,44 +58,112 @@ def final_score(returns_by_step, last_k: int) -> np.ndarray | float:
 
 
 def interquartile_mean(x) -> float:
-    """Interquartile mean: the mean of the middle 50% of the sorted values, fractional ends.
-
-    Convention: the ``n`` sorted values ``x_(1) ≤ … ≤ x_(n)`` each hold probability mass
-    ``1/n`` on ``[(i-1)/n, i/n]``; the IQM is the average of this quantile function over
-    ``[0.25, 0.75]``, i.e. ``Σ_i w_i x_(i) / Σ_i w_i`` with ``w_i = |[(i-1)/n, i/n] ∩ [¼, ¾]|``.
-    A value straddling a quartile counts with the fraction of its mass inside. For
-    ``n = 5`` the weights are ``(0, .3, .4, .3, 0)``; for ``n = 1`` it is the value; for
-    ``n = 2`` the mean. When ``n`` is a multiple of 4 no value straddles a quartile and the
-    result equals ``scipy.stats.trim_mean(x, 0.25)``; otherwise it differs from that
-    function (which rliable's ``aggregate_iqm`` calls), because ``trim_mean`` drops
-    ``floor(n/4)`` whole values from each end instead of fractions.
+    """Interquartile mean as rliable defines it: ``scipy.stats.trim_mean(x, 0.25)`` over
+    all values (runs × tasks flattened), i.e. the mean after dropping ⌊n/4⌋ whole values
+    from each end of the sorted scores.
 
     Args:
         x: scores of any shape (flattened), e.g. ``[runs, tasks]`` as in rliable.
 
     Returns:
-        The IQM as a float.
+        The IQM as a float (for ``n < 4`` nothing is trimmed: the plain mean).
 
     Raises:
         ValueError: empty input or a non-finite value (drop missing runs first).
 
     References:
         Agarwal et al., NeurIPS 2021, §5 ("IQM discards the bottom and top 25% of the runs
-        and calculates the mean score of the remaining 50%").
+        and calculates the mean score of the remaining 50%"); rliable's
+        ``metrics.aggregate_iqm``.
     """
-    s = np.sort(np.asarray(x, dtype=float).ravel())
+    from scipy.stats import trim_mean
+
+    s = np.asarray(x, dtype=float).ravel()
     if s.size == 0:
         raise ValueError("interquartile_mean: no scores")
     if not np.all(np.isfinite(s)):
         raise ValueError("interquartile_mean: non-finite score (drop missing runs first)")
-    edges = np.arange(s.size + 1) / s.size
-    w = np.clip(np.minimum(edges[1:], 0.75) - np.maximum(edges[:-1], 0.25), 0.0, None)
-    # Dividing by Σw (= ½ up to rounding) keeps constant inputs exactly constant.
-    return float(np.dot(w, s) / w.sum())
+    return float(trim_mean(s, 0.25))
 
 
-def stratified_bootstrap_ci(scores, statistic: Callable[[np.ndarray], float], reps: int = 2000,
-                            alpha: float = 0.05, seed: int = 0) -> tuple[float, float, float]:
+def probability_of_improvement(x, y) -> float:
+    """P(X > Y): the probability that a run of X beats a run of Y on a random task.
+
+    Per task, the Mann–Whitney statistic over all pairs of runs, ties counting ½:
+    ``P_t = (#{x > y} + ½ #{x = y}) / (n_t m_t)``; the result is the mean of ``P_t`` over
+    tasks (rliable's ``probability_of_improvement``). NaN entries are missing runs.
+
+    Args:
+        x, y: ``[runs, tasks]`` scores of two configurations (a 1-D input is one task); the
+            run counts may differ, the tasks must agree.
+
+    Raises:
+        ValueError: different task counts, or a task where either side has no finite score.
+
+    References:
+        Agarwal et al., NeurIPS 2021, §5 and Appendix A.6 (average probability of
+        improvement).
+    """
+    x, y = _as_matrix(x), _as_matrix(y)
+    if x.shape[1] != y.shape[1]:
+        raise ValueError(f"probability_of_improvement: {x.shape[1]} vs {y.shape[1]} tasks")
+    per_task = []
+    for j in range(x.shape[1]):
+        a, b = x[np.isfinite(x[:, j]), j], y[np.isfinite(y[:, j]), j]
+        if a.size == 0 or b.size == 0:
+            raise ValueError(f"probability_of_improvement: task {j} has no finite score on "
+                             f"one side")
+        diff = a[:, None] - b[None, :]
+        per_task.append((np.sum(diff > 0) + 0.5 * np.sum(diff == 0)) / diff.size)
+    return float(np.mean(per_task))
+
+
+def performance_profile(scores, taus) -> np.ndarray:
+    """The score distribution: for each τ, the fraction of runs × tasks scoring above τ.
+
+    Args:
+        scores: normalised scores ``[runs, tasks]`` (NaN: missing, not counted).
+        taus: thresholds ``[k]``.
+
+    Returns:
+        ``[k]`` fractions in [0, 1] (rliable's ``create_performance_profile`` with the score
+        distribution; each task weighs by its number of runs).
+
+    References:
+        Agarwal et al., NeurIPS 2021, §5 (performance profiles, Figure 6).
+    """
+    s = np.asarray(scores, dtype=float).ravel()
+    s = s[np.isfinite(s)]
+    if s.size == 0:
+        raise ValueError("performance_profile: no scores")
+    return np.mean(s[None, :] > np.asarray(taus, dtype=float)[:, None], axis=1)
+
+
+def _as_matrix(scores) -> np.ndarray:
+    x = np.asarray(scores, dtype=float)
+    if x.ndim == 1:
+        x = x[:, None]
+    if x.ndim != 2:
+        raise ValueError(f"scores must be [runs, tasks], got shape {x.shape}")
+    return x
+
+
+def _stratified_resamples(x: np.ndarray, reps: int, rng: np.random.Generator) -> np.ndarray:
+    """``[reps, runs, tasks]``: each task's finite runs drawn with replacement, as many as
+    it has, NaN below them."""
+    columns = [x[np.isfinite(x[:, j]), j] for j in range(x.shape[1])]
+    for j, col in enumerate(columns):
+        if col.size == 0:
+            raise ValueError(f"stratified bootstrap: task {j} has no finite score")
+    samples = np.full((int(reps),) + x.shape, np.nan)
+    for j, col in enumerate(columns):
+        idx = rng.integers(0, col.size, size=(int(reps), col.size))
+        samples[:, :col.size, j] = col[idx]
+    return samples
+
+
+def stratified_bootstrap_ci(scores, statistic: Callable[..., Any], reps: int = 2000,
+                            alpha: float = 0.05, seed: int = 0):
     """Percentile bootstrap interval of ``statistic(scores)``, resampling runs within tasks.
 
     Each replicate draws, for every task independently, as many runs as that task has, with
@@ -100,19 +171,26 @@ def stratified_bootstrap_ci(scores, statistic: Callable[[np.ndarray], float], re
     the run-to-run randomness is resampled). The interval is the ``alpha/2`` and
     ``1 - alpha/2`` percentiles of the replicate statistics.
 
+    ``scores`` may also be a tuple of score matrices (e.g. two configurations for
+    `probability_of_improvement`): each is resampled independently, as rliable's
+    ``StratifiedIndependentBootstrap`` does, and ``statistic`` receives the tuple unpacked.
+    A statistic may return an array (e.g. a `performance_profile`); the interval is then
+    elementwise.
+
     Missing runs may be given as NaN: a task then resamples among its finite entries only,
     keeps its own run count, and the replicate holds NaN below its resampled runs, so
     ``statistic`` must ignore NaN entries in that case.
 
     Args:
-        scores: ``[runs, tasks]`` (a 1-D input is one task).
-        statistic: maps a ``[runs, tasks]`` array to a scalar, e.g. the IQM.
+        scores: ``[runs, tasks]`` (a 1-D input is one task), or a tuple of such arrays.
+        statistic: maps the scores to a scalar (or array), e.g. the IQM.
         reps: number of bootstrap replicates.
         alpha: 1 − confidence level (0.05: a 95% interval).
         seed: seed of the numpy generator; the same seed gives the same interval.
 
     Returns:
-        ``(point, low, high)`` with ``point = statistic(scores)``.
+        ``(point, low, high)`` with ``point = statistic(scores)``: floats for a scalar
+        statistic, arrays for an array one.
 
     Raises:
         ValueError: bad ``reps`` or ``alpha``, or a task without any finite score.
@@ -124,23 +202,17 @@ def stratified_bootstrap_ci(scores, statistic: Callable[[np.ndarray], float], re
         raise ValueError(f"reps must be an integer ≥ 1, got {reps!r}")
     if not 0.0 < alpha < 1.0:
         raise ValueError(f"alpha must be in (0, 1), got {alpha!r}")
-    x = np.asarray(scores, dtype=float)
-    if x.ndim == 1:
-        x = x[:, None]
-    if x.ndim != 2:
-        raise ValueError(f"scores must be [runs, tasks], got shape {x.shape}")
-    columns = [x[np.isfinite(x[:, j]), j] for j in range(x.shape[1])]
-    for j, col in enumerate(columns):
-        if col.size == 0:
-            raise ValueError(f"stratified_bootstrap_ci: task {j} has no finite score")
+    several = isinstance(scores, tuple)
+    xs = [_as_matrix(v) for v in (scores if several else (scores,))]
     rng = np.random.default_rng(seed)
-    samples = np.full((int(reps),) + x.shape, np.nan)
-    for j, col in enumerate(columns):
-        idx = rng.integers(0, col.size, size=(int(reps), col.size))
-        samples[:, :col.size, j] = col[idx]
-    stats = np.array([statistic(s) for s in samples], dtype=float)
-    low, high = np.percentile(stats, [100 * alpha / 2, 100 * (1 - alpha / 2)])
-    return float(statistic(x)), float(low), float(high)
+    samples = [_stratified_resamples(x, int(reps), rng) for x in xs]
+    stats = np.array([statistic(*[s[i] for s in samples]) for i in range(int(reps))],
+                     dtype=float)
+    low, high = np.percentile(stats, [100 * alpha / 2, 100 * (1 - alpha / 2)], axis=0)
+    point = np.asarray(statistic(*xs), dtype=float)
+    if point.ndim == 0:
+        return float(point), float(low), float(high)
+    return point, low, high
 
 
 def per_task_bounds(scores_by_config: Mapping[Hashable, np.ndarray]

@@ -20,6 +20,9 @@ class Report:
     """Final score of a run: the mean of its last k evaluations."""
     smoothing: int = 1
     """Moving average over this many evaluations in the learning-curve plots."""
+    compare: tuple[str, ...] = ()
+    """Pairs X:Y for the probability of improvement P(X > Y), e.g. d:a e:b c:a (default:
+    every pair of configurations, later vs earlier in plan order)."""
 
 
 def report(cfg: Report) -> int:
@@ -30,4 +33,11 @@ def report(cfg: Report) -> int:
         out = theory_report.write_theory_report(cfg.sweep_dir, cfg.out)
         print(f"wrote {out / 'report.md'} and {out / 'report.html'}")
         return 0
-    return report_command(cfg.sweep_dir, cfg.out, cfg.last_k, cfg.smoothing)
+    pairs = []
+    for item in cfg.compare:
+        x, sep, y = item.partition(":")
+        if not sep or not x or not y:
+            raise ValueError(f"--compare takes pairs X:Y of configuration names, got {item!r}")
+        pairs.append((x, y))
+    return report_command(cfg.sweep_dir, cfg.out, cfg.last_k, cfg.smoothing,
+                          pairs or None)

@@ -14,7 +14,12 @@ are also printed in the report's "Method" section:
 - best grid point across tasks: the highest mean over tasks of the per-task mean
   normalised score, among the grid points evaluated on every task;
 - aggregate: per configuration at its per-task best grid points, the IQM of normalised
-  final scores over seeds × tasks with a 95% stratified-bootstrap percentile interval.
+  final scores over seeds × tasks (``scipy.stats.trim_mean(·, 0.25)``, rliable's) with a
+  95% stratified-bootstrap percentile interval;
+- probability of improvement P(X > Y) for pairs of configurations (``--compare X:Y``;
+  default every pair, later vs earlier in plan order), and performance profiles (fraction
+  of runs × tasks above each normalised score τ), both with 95% stratified-bootstrap
+  intervals, at the same grid points.
 
 References:
     Agarwal, Schwarzer, Castro, Courville, Bellemare, "Deep Reinforcement Learning at the
@@ -42,6 +47,8 @@ from pglab.results.aggregate import (
     interquartile_mean,
     normalize_per_task,
     per_task_bounds,
+    performance_profile,
+    probability_of_improvement,
     stratified_bootstrap_ci,
 )
 from pglab.results.curves import load_eval, plot_learning_curves
@@ -646,7 +653,7 @@ def _across_tasks(doc: _Doc, sw: _Sweep, smoothing: int, slugs: _Slugs):
 def _aggregate(doc: _Doc, sw: _Sweep):
     doc.heading(2, "Aggregate comparison across tasks")
     doc.text(f"Per configuration at its per-task best grid point: the interquartile mean "
-             f"(IQM, fractional-weight convention of `pglab.results.aggregate`) of the "
+             f"(IQM: `scipy.stats.trim_mean(·, 0.25)`, as rliable) of the "
              f"normalised final scores over seeds × tasks, with a {1 - CI_ALPHA:.0%} "
              f"percentile interval from {BOOTSTRAP_REPS} stratified bootstrap resamples "
              f"(seeds resampled within each task; Agarwal et al., NeurIPS 2021). `tasks` "
@@ -662,17 +669,14 @@ def _aggregate(doc: _Doc, sw: _Sweep):
 
     rows = []
     for i, c in enumerate(sw.configs):
-        cols = [sw.normalised_scores(c, e, sw.best[(c, e)]) for e in sw.envs
-                if sw.best[(c, e)] is not None]
+        m, tasks = _best_matrix(sw, c)
+        runs = int(np.isfinite(m).sum())
         row = {"config": c, "iqm": None, "ci_low": None, "ci_high": None, "mean": None,
-               "runs": sum(col.size for col in cols), "tasks": len(cols)}
-        if row["runs"]:
-            m = np.full((max(col.size for col in cols), len(cols)), np.nan)
-            for j, col in enumerate(cols):
-                m[:col.size, j] = col
+               "runs": runs, "tasks": len(tasks)}
+        if runs:
             row["iqm"], row["ci_low"], row["ci_high"] = stratified_bootstrap_ci(
                 m, iqm, reps=BOOTSTRAP_REPS, alpha=CI_ALPHA, seed=i)
-            row["mean"] = float(np.mean(np.concatenate(cols)))
+            row["mean"] = float(np.nanmean(m))
         rows.append(row)
     doc.table("aggregate", ["config", "iqm", "ci_low", "ci_high", "mean", "runs", "tasks"], rows)
     one_seed = [r["config"] for r in rows if r["runs"] and r["runs"] == r["tasks"]]
@@ -688,11 +692,130 @@ def _aggregate(doc: _Doc, sw: _Sweep):
         doc.text("No finished evaluations yet: nothing to aggregate.")
 
 
+def _best_matrix(sw: _Sweep, config: str) -> tuple[np.ndarray, list[str]]:
+    """``[seeds, tasks]`` normalised final scores of ``config`` at its per-task best grid
+    points, over the tasks where it has any (NaN-padded), and those tasks."""
+    cols, tasks = [], []
+    for e in sw.envs:
+        g = sw.best[(config, e)]
+        if g is not None:
+            cols.append(sw.normalised_scores(config, e, g))
+            tasks.append(e)
+    m = np.full((max([c.size for c in cols] + [0]), len(cols)), np.nan)
+    for j, col in enumerate(cols):
+        m[:col.size, j] = col
+    return m, tasks
+
+
+def _default_pairs(configs: list[str]) -> list[tuple[str, str]]:
+    return [(x, y) for i, x in enumerate(configs) for y in configs[:i]]
+
+
+def _improvement(doc: _Doc, sw: _Sweep, pairs: list[tuple[str, str]] | None):
+    doc.heading(2, "Probability of improvement")
+    doc.text(f"P(X > Y): the probability that a run of X scores above a run of Y on a task "
+             f"drawn at random (per task the Mann–Whitney statistic over all pairs of seeds, "
+             f"ties ½, then the mean over tasks; Agarwal et al. 2021, rliable's definition), "
+             f"at each configuration's per-task best grid point, on the tasks both have. "
+             f"Interval: {1 - CI_ALPHA:.0%} percentile interval of {BOOTSTRAP_REPS} "
+             f"stratified bootstrap resamples, X's and Y's seeds resampled independently "
+             f"within each task. An interval that excludes 0.5 is a difference at this level.")
+    pairs = _default_pairs(sw.configs) if pairs is None else pairs
+    rows = []
+    for i, (x, y) in enumerate(pairs):
+        mx, tx = _best_matrix(sw, x)
+        my, ty = _best_matrix(sw, y)
+        common = [t for t in tx if t in ty]
+        row = {"x": x, "y": y, "p_improvement": None, "ci_low": None, "ci_high": None,
+               "tasks": len(common)}
+        if common:
+            a = mx[:, [tx.index(t) for t in common]]
+            b = my[:, [ty.index(t) for t in common]]
+            row["p_improvement"], row["ci_low"], row["ci_high"] = stratified_bootstrap_ci(
+                (a, b), probability_of_improvement, reps=BOOTSTRAP_REPS, alpha=CI_ALPHA,
+                seed=1000 + i)
+        rows.append(row)
+    doc.table("probability_of_improvement", ["x", "y", "p_improvement", "ci_low", "ci_high",
+                                             "tasks"], rows)
+    plotted = [r for r in rows if r["p_improvement"] is not None]
+    if plotted:
+        path = _plot_improvement(plotted, doc.out / "probability_of_improvement.png")
+        doc.image(path, "probability of improvement with confidence intervals")
+
+
+def _plot_improvement(rows: list[dict], path: Path) -> Path:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from pglab.theory.plots import save_figure
+
+    fig, ax = plt.subplots(figsize=(6.4, 0.5 * len(rows) + 1.6))
+    y = np.arange(len(rows))[::-1]
+    lo = np.array([r["ci_low"] for r in rows])
+    hi = np.array([r["ci_high"] for r in rows])
+    ax.barh(y, hi - lo, left=lo, height=0.6, alpha=0.4, label=f"{1 - CI_ALPHA:.0%} CI")
+    ax.plot([r["p_improvement"] for r in rows], y, "k|", markersize=16, markeredgewidth=2,
+            label="P(X > Y)")
+    ax.axvline(0.5, color="grey", ls="--", lw=1)
+    ax.set_yticks(y, [f"P({r['x']} > {r['y']})" for r in rows])
+    ax.set_xlim(0, 1)
+    ax.set_xlabel("probability of improvement")
+    ax.grid(axis="x", alpha=0.3)
+    ax.legend(fontsize="small")
+    return save_figure(fig, path)
+
+
+PROFILE_TAUS = np.linspace(0.0, 1.0, 51)
+
+
+def _profiles(doc: _Doc, sw: _Sweep):
+    doc.heading(2, "Performance profiles")
+    doc.text(f"For each normalised score τ ∈ [0, 1], the fraction of runs × tasks whose "
+             f"normalised final score exceeds τ (rliable's score distribution), at each "
+             f"configuration's per-task best grid point; bands: {1 - CI_ALPHA:.0%} "
+             f"stratified-bootstrap intervals ({BOOTSTRAP_REPS} resamples). A curve above "
+             f"another everywhere is stochastic dominance.")
+    curves, rows = {}, []
+    for i, c in enumerate(sw.configs):
+        m, _ = _best_matrix(sw, c)
+        if not np.isfinite(m).any():
+            continue
+        point, lo, hi = stratified_bootstrap_ci(
+            m, lambda s: performance_profile(s, PROFILE_TAUS), reps=BOOTSTRAP_REPS,
+            alpha=CI_ALPHA, seed=2000 + i)
+        curves[c] = (point, lo, hi)
+        rows += [{"config": c, "tau": float(t), "fraction": float(p), "ci_low": float(a),
+                  "ci_high": float(b)} for t, p, a, b in zip(PROFILE_TAUS, point, lo, hi)]
+    doc.table("performance_profiles", ["config", "tau", "fraction", "ci_low", "ci_high"],
+              rows, show=False)
+    if not curves:
+        doc.text("No finished evaluations yet: no profiles.")
+        return
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from pglab.theory.plots import save_figure
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    for c, (point, lo, hi) in curves.items():
+        (line,) = ax.plot(PROFILE_TAUS, point, label=c)
+        ax.fill_between(PROFILE_TAUS, lo, hi, color=line.get_color(), alpha=0.2)
+    ax.set_xlabel("normalised score τ")
+    ax.set_ylabel("fraction of runs with score > τ")
+    ax.set_ylim(-0.02, 1.02)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize="small")
+    doc.image(save_figure(fig, doc.out / "performance_profiles.png"), "performance profiles")
+
+
 # --------------------------------------------------------------------------- entry points
 
 
 def write_report(sweep_dir: str | os.PathLike, out: str | os.PathLike | None = None,
-                 last_k: int = 5, smoothing: int = 1) -> Path:
+                 last_k: int = 5, smoothing: int = 1,
+                 compare: Sequence[tuple[str, str]] | None = None) -> Path:
     """Write the report of a sweep directory; returns the path of ``report.md``.
 
     Args:
@@ -702,6 +825,8 @@ def write_report(sweep_dir: str | os.PathLike, out: str | os.PathLike | None = N
             table. Nothing else is written, and nothing into the run directories.
         last_k: evaluations averaged into a run's final score.
         smoothing: trailing moving average (in evaluations) of the plotted curves; 1 = none.
+        compare: (X, Y) configuration pairs for the probability of improvement P(X > Y);
+            None: every pair, later vs earlier in plan order.
 
     Raises:
         ValueError: not a sweep directory, a bad ``plan.json`` (the message names the key),
@@ -718,6 +843,11 @@ def write_report(sweep_dir: str | os.PathLike, out: str | os.PathLike | None = N
     out = sweep_dir / "report" if out is None else Path(out)
     out.mkdir(parents=True, exist_ok=True)
     sw = _Sweep(plan, load_runs(sweep_dir, plan), int(last_k))
+    for x, y in compare or ():
+        for name in (x, y):
+            if name not in sw.configs:
+                raise ValueError(f"--compare: {name!r} is not a configuration of this sweep "
+                                 f"(configurations: {', '.join(sw.configs)})")
     doc = _Doc(out)
     env_slugs = _Slugs()
     _header(doc, sw, int(last_k), int(smoothing))
@@ -725,17 +855,20 @@ def write_report(sweep_dir: str | os.PathLike, out: str | os.PathLike | None = N
     _sensitivity(doc, sw, _Slugs())
     _across_tasks(doc, sw, int(smoothing), env_slugs)
     _aggregate(doc, sw)
+    _improvement(doc, sw, None if compare is None else [tuple(p) for p in compare])
+    _profiles(doc, sw)
     atomic_write(out / "report.html", doc.html(f"Sweep report: {plan['name']}"))
     return atomic_write(out / "report.md", doc.markdown())
 
 
-def report_command(sweep_dir: Path, out: Path | None, last_k: int, smoothing: int) -> int:
+def report_command(sweep_dir: Path, out: Path | None, last_k: int, smoothing: int,
+                   compare: Sequence[tuple[str, str]] | None = None) -> int:
     """``pglab report SWEEP_DIR``: write the report and say where it is.
 
     A ``ValueError`` (not a sweep directory, bad plan.json) propagates for the CLI to turn
     into its one-paragraph message and exit code 2.
     """
-    md = write_report(sweep_dir, out, last_k=last_k, smoothing=smoothing)
+    md = write_report(sweep_dir, out, last_k=last_k, smoothing=smoothing, compare=compare)
     n_png = len(list(md.parent.glob("*.png")))
     print(f"report written to {md.parent}/ (report.md, report.html, {n_png} plots, CSV "
           f"tables)")
