@@ -236,6 +236,20 @@ def test_performance_profiles_by_hand(report):
     assert not [r for r in read_csv(out / "performance_profiles.csv") if r["config"] == "sac"]
 
 
+def test_langevin_noise_ratio_table(tmp_path):
+    sweep = make_sweep(tmp_path / "s")
+    g = "beta=1e-05,exploration_sigma=0.1"
+    for seed, vals in ((0, [4.0, 2.0, 1.0]), (1, [3.0, 5.0, 0.5])):
+        (sweep / "td3-ald" / "EnvA-v0" / g / f"seed={seed}" / "train.csv").write_text(
+            "step,langevin_noise_ratio\n" + "".join(f"{i},{v}\n" for i, v in enumerate(vals)))
+    md = write_report(sweep, last_k=LAST_K).read_text()
+    assert "## Langevin noise against drift" in md
+    rows = read_csv(sweep / "report" / "langevin_noise_ratio.csv")
+    assert len(rows) == 1 and rows[0]["grid_name"] == g and rows[0]["seeds"] == "2"
+    assert float(rows[0]["ratio_median"]) == pytest.approx((2.0 + 3.0) / 2)
+    assert float(rows[0]["ratio_last"]) == pytest.approx((1.0 + 0.5) / 2)
+
+
 def test_compare_names_pairs_and_rejects_unknown_configs(tmp_path):
     sweep = make_sweep(tmp_path / "s")
     write_report(sweep, last_k=LAST_K, compare=[("td3", "ppo")])

@@ -810,6 +810,43 @@ def _profiles(doc: _Doc, sw: _Sweep):
     doc.image(save_figure(fig, doc.out / "performance_profiles.png"), "performance profiles")
 
 
+def _langevin(doc: _Doc, sw: _Sweep):
+    """How much of a Langevin actor step is noise, per grid point (train.csv's
+    ``langevin_noise_ratio``: RMS of the noise term over RMS of the drift term)."""
+    import csv
+
+    rows = []
+    for (c, e, g), runs in sw.scored.items():
+        medians, lasts = [], []
+        for r in runs:
+            path = r.run_dir / "train.csv"
+            try:
+                with open(path, newline="") as f:
+                    vals = [float(row["langevin_noise_ratio"]) for row in csv.DictReader(f)
+                            if row.get("langevin_noise_ratio")]
+            except (OSError, KeyError, ValueError):
+                vals = []
+            if vals:
+                medians.append(float(np.median(vals)))
+                lasts.append(vals[-1])
+        if medians:
+            rows.append({"config": c, "env": e, "grid_name": g,
+                         "ratio_median": float(np.mean(medians)),
+                         "ratio_last": float(np.mean(lasts)), "seeds": len(medians)})
+    if not rows:
+        return
+    doc.heading(2, "Langevin noise against drift")
+    doc.text("For the Langevin (TD3-ALD) actor: RMS of the noise term √(2η) C^(−1/2) ξ over "
+             "RMS of the drift term η C⁻¹ g̃ of each logged actor step (train.csv "
+             "`langevin_noise_ratio`); `ratio_median` is the median over a run's log rows, "
+             "`ratio_last` the last row, both averaged over seeds. Far above 1 the actor "
+             "step is a random walk; far below 1 it is plain RMSProp, whatever β is.")
+    rows.sort(key=lambda r: (sw.configs.index(r["config"]), sw.envs.index(r["env"]),
+                             sw.grid_points[r["config"]].index(r["grid_name"])))
+    doc.table("langevin_noise_ratio", ["config", "env", "grid_name", "ratio_median",
+                                       "ratio_last", "seeds"], rows)
+
+
 # --------------------------------------------------------------------------- entry points
 
 
@@ -857,6 +894,7 @@ def write_report(sweep_dir: str | os.PathLike, out: str | os.PathLike | None = N
     _aggregate(doc, sw)
     _improvement(doc, sw, None if compare is None else [tuple(p) for p in compare])
     _profiles(doc, sw)
+    _langevin(doc, sw)
     atomic_write(out / "report.html", doc.html(f"Sweep report: {plan['name']}"))
     return atomic_write(out / "report.md", doc.markdown())
 
