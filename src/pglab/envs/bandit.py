@@ -588,8 +588,8 @@ def bandit_study(seeds: Sequence[int] | int = 20, config: BanditConfig | None = 
 
     With the defaults (`BanditConfig`: 10⁴ steps, σ = 0.1, β = 1.5, η = 3e-3, landscape
     `DEFAULT_BUMPS`) the Langevin actor ends within tol = 0.1 of the global maximum in
-    ~85 % of seeds and the action-noise actor in none (50 seeds); see the module
-    docstring for why.
+    82 % of seeds and the action-noise actor in none (measured over seeds 0–49 and, 82.5 %,
+    over 0–119); see the module docstring for why.
 
     Args:
         seeds: the seeds, or an int n meaning ``range(n)``; the same seeds serve every
