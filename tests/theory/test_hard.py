@@ -9,6 +9,7 @@ import math
 
 import jax
 import jax.numpy as jnp
+import mpmath as mp
 import numpy as np
 import pytest
 
@@ -177,6 +178,102 @@ def test_flow_rhs_and_jacobian_match_jax():
     np.testing.assert_allclose(fs.jac(x), J, rtol=0, atol=1e-10 * np.abs(J).max())
 
 
+# --- the flow's right-hand side against extended precision -------------------------------
+
+def _mp_flow_rhs(pr, eta, theta, dps):
+    """η × one unlumped member's softmax gradient, d_μ(member)·π·A/(1−γ), at `dps` digits.
+
+    Independent of pglab's evaluation: the MDP is rebuilt here from Li et al.'s §3 and Step 7
+    definitions with rewards, τ_s and p computed in mpmath (the float64 `hard_mdp` rounds
+    γτ_s and 0.9γ²τ_s separately, which is itself a 1e-17 defect), and V, Q, A = Q − V and
+    d_μ come from the generic Bellman and visitation equations solved by mpmath's LU. A
+    member's visitation is its class's divided by the class size (μ uniform over |S|; the
+    lumping is tested against the unlumped MDP above). Only the index map and class sizes
+    are taken from pglab's layout.
+    """
+    params, lay = pr.params, pr.layout
+    H = params.H
+    with mp.workdps(dps):
+        g = mp.mpf(params.gamma)
+        p = mp.mpf(params.c_p) * (1 - g)
+        tau = lambda s: g ** (mp.mpf(2 * s) / 3) / 2  # noqa: E731
+        rew = lambda s: g ** (mp.mpf(2 * s) / 3 + mp.mpf(5) / 6) / 2  # noqa: E731
+        nine, tenth = mp.mpf(9) / 10, mp.mpf(1) / 10
+        key = lambda s: lay.s1 if s == 1 else lay.s2 if s == 2 else lay.primary[s - 3]  # noqa
+        adj = lambda s: lay.adjoint[s - 1]  # noqa: E731
+        z = lay.state0
+        acts = {z: {0: (0, [(z, 1)])}, lay.filler: {0: (0, [(z, 1)])},
+                lay.s1: {0: (-g ** 2, [(z, 1)]), 1: (g ** 2, [(z, 1)])},
+                lay.s2: {0: (-g ** 4, [(z, 1)]), 1: (g ** 4, [(z, 1)])}}
+        for s in range(3, H + 1):
+            acts[key(s)] = {0: (rew(s) + g ** 2 * p * tau(s - 2), [(z, 1)]),
+                            1: (0, [(adj(s - 1), 1)]),
+                            2: (rew(s), [(adj(s - 2), p), (z, 1 - p)])}
+        for s in range(1, H + 1):
+            acts[adj(s)] = {0: (g * tau(s), [(z, 1)]), 1: (0, [(key(s), 1)])}
+            b, bb = lay.booster[s - 1], lay.adjoint_booster[s - 1]
+            acts[b] = {1: (0, [(key(s), 1)])}
+            acts[bb] = {1: (0, [(adj(s), 1)])}
+            if params.modified:
+                if s >= 3:
+                    acts[b][0] = (nine * g * tau(s), [(z, nine), (key(s), tenth)])
+                acts[bb][0] = (nine * g ** 2 * tau(s), [(z, nine), (adj(s), tenth)])
+        S = lay.num_lumped
+        assert sorted(acts) == list(range(S))
+        w = [mp.mpf(x) for x in lay.weights]
+        pi = {}
+        for st, table in acts.items():
+            e = {a: mp.exp(mp.mpf(float(theta[st, a]))) for a in table}
+            tot = mp.fsum(e.values())
+            pi[st] = {a: x / tot for a, x in e.items()}
+        M, r_pi = mp.eye(S), mp.matrix(S, 1)
+        for st, table in acts.items():
+            for a, (r, dest) in table.items():
+                r_pi[st] += pi[st][a] * r
+                for j, q in dest:
+                    M[st, j] -= g * pi[st][a] * q
+        v = mp.lu_solve(M, r_pi)
+        d = (1 - g) * mp.lu_solve(M.T, mp.matrix([x / mp.fsum(w) for x in w]))
+        out = np.zeros((S, 3))
+        for st, table in acts.items():
+            for a, (r, dest) in table.items():
+                if w[st] > 0:
+                    q = r + g * mp.fsum(pq * v[j] for j, pq in dest)
+                    out[st, a] = float(eta * d[st] / w[st] * pi[st][a] * (q - v[st]) / (1 - g))
+        return out
+
+
+@pytest.mark.parametrize("H,times", [(12, (1e19, 1e27, 1e32)), (14, (1e22, 1e31, 1e38))])
+def test_flow_rhs_matches_extended_precision_along_the_path(H, times):
+    # Before state s crosses, B_s̄'s Q(a0) − Q(a1) ∝ π(a1|s̄) ~ e⁻⁵⁰: formed as a difference of
+    # float64 Q values it is a 1e-17 residue, off by up to 1e8 (and more later) at t ≥ 1e31.
+    pr = make_problem(HardParams(H=H, num_states=regime_num_states(H, "theorem")))
+    run = flow_crossing_times(pr, rtol=1e-5, atol=1e-7, t_max=1.01 * max(times),
+                              snapshots=times)
+    snaps = run.extra["snapshots"]
+    assert [t >= u for (t, _), u in zip(snaps, times)] == [True] * len(times)
+    fs = hard._FlowSystem(pr, pr.step_size, pr.taus, 0.07, 0.15)
+    worst_naive = 0.0
+    for _, theta in snaps:
+        x = fs.reduce(theta)
+        theta = fs.theta(x)
+        pi = fs.ev.policy(theta)
+        # Enough digits to keep 25 after cancelling the smallest probability's worth.
+        dps = 25 + math.ceil(-math.log10(pi[fs.mask].min()))
+        ref = _mp_flow_rhs(pr, pr.step_size, theta, dps).reshape(-1)[fs.free]
+        ref_more = _mp_flow_rhs(pr, pr.step_size, theta, dps + 20).reshape(-1)[fs.free]
+        np.testing.assert_allclose(ref, ref_more, rtol=1e-12, atol=0)
+        assert (ref != 0).all()
+        got = fs.rhs(x)
+        np.testing.assert_allclose(got, ref, rtol=1e-8, atol=0)
+        # The generic float64 evaluation (Q differences) at the same point.
+        _, _, _, adv, d = fs.ev.evaluate(pi)
+        naive = ((fs.c * d)[:, None] * pi * adv).reshape(-1)[fs.free]
+        worst_naive = max(worst_naive, np.max(np.abs(naive - ref) / np.abs(ref)))
+    # The points are ones where cancellation matters, so the check above can fail.
+    assert worst_naive > 1e3
+
+
 # --- flow vs discrete -----------------------------------------------------------------
 
 @pytest.mark.slow
@@ -263,6 +360,10 @@ def test_study_rows_and_plot(tmp_path):
     assert reg["H"] == 6 and reg["kappa"] == pytest.approx(50.0)
     assert len(reg["pg_log10_crossing"]) == 6 and reg["npg_mean_gap_iter"] <= 9
     assert reg["pg_max_gap_iter"] == pytest.approx(2.3e16, rel=0.03)  # theory.md §5
+    cross = next(c for c in hard.crossing_rows(rows) if c["group"] == "regimes")
+    assert [k for k in cross if k.startswith("s=")] == ["s=3", "s=4", "s=5", "s=6"]
+    np.testing.assert_allclose([cross[f"s={s}"] for s in range(3, 7)],
+                               reg["pg_log10_crossing"][2:], atol=5e-4)
     out = plot_hard(rows, tmp_path / "hard.png")
     assert out.exists() and out.stat().st_size > 10_000
 

@@ -247,15 +247,18 @@ def theory_hard(cfg: TheoryHard) -> int:
         rows = hard.hard_study(tuple(cfg.chain_lengths), progress=say)
     hard.plot_hard(rows, cfg.plot)
     table = hard.table_rows(rows)
+    crossings = hard.crossing_rows(rows)
     checks = hard.validation_rows(rows)
     if cfg.table is not None:
         write_csv(table, cfg.table)
     if cfg.json:
-        sys.stdout.write(json.dumps({"rows": rows, "table": table, "plot": str(cfg.plot)})
-                         + "\n")
+        sys.stdout.write(json.dumps({"rows": rows, "table": table, "crossings": crossings,
+                                     "plot": str(cfg.plot)}) + "\n")
         return 0
     print_table("Li et al.'s hard instance: iterations of softmax PG (gradient flow) vs NPG",
                 table)
+    print_table("Softmax PG crossing times log₁₀ t_s (V(s) ≥ τ_s), primary states s = 3..H",
+                crossings)
     print_table("Check: gradient flow vs discrete softmax PG (H = 4 instance)", checks)
     Console().print(f"plot: {cfg.plot}")
     return 0

@@ -697,6 +697,20 @@ class _FlowSystem:
     Softmax PG conserves Σ_a θ(s,a) in each state (Σ_a π A = 0) and the softmax ignores it,
     so a state with k allowed actions has k − 1 free logits x; its last allowed logit is
     −Σ x (θ⁰ = 0 sums to zero). The Jacobian is analytic (checked against jax.jacfwd).
+
+    Advantages are not differences of computed Q values. Several of them are differences of
+    two O(0.3) numbers that agree to 1e-20 and better: at the adjoint boosters B_s̄,
+    Q(a0) − Q(a1) = 0.9γ(γτ_s − V(s̄)), and V(s̄) − γτ_s ∝ π(a1|s̄) ≈ e⁻⁵⁰ before s crosses;
+    at a primary s, Q(a0) − Q(a2) = pγ(γτ_{s−2} − V((s−2)̄)), as small before s − 2 crosses.
+    Formed in float64 they are one-ulp residues (~5e-17 relative) instead of 1e-20 or less,
+    and over 1e33 iterations that residue moves B_s̄'s logits by O(1), which brings the late
+    escapes forward by up to two orders of magnitude (H = 12, 14). The float64 MDP itself
+    has the same defect: its rewards γτ_s and 0.9γ²τ_s are rounded independently. So the
+    pairwise differences G_ab = Q_a − Q_b are taken in closed form from the construction
+    (`_q_gaps`), as products of small factors, and A_a = Σ_b π_b G_ab. V and d_μ still come
+    from the linear solve; of what is formed from them, only V(s) − τ_s is a difference, and
+    it is small only while s crosses. The Jacobian uses the same A; its δQ differences are
+    weighted 0.1 against 1 and do not cancel.
     """
 
     def __init__(self, pr: Problem, eta: float, taus, mean_eps, max_eps):
@@ -719,6 +733,64 @@ class _FlowSystem:
         self.n = len(free)
         self.state_of = np.repeat(np.arange(self.S), self.A)
         self.same_state = self.state_of[:, None] == self.state_of[None, :]
+        self._gap_setup(pr)
+
+    def _gap_setup(self, pr: Problem):
+        par, lay = pr.params, pr.layout
+        H, g, p = par.H, par.gamma, par.p
+        s = np.arange(3, H + 1)
+        self.key_of = np.asarray(lay.keys())
+        self.adjoint_of = np.asarray(lay.adjoint)
+        self.primary_of = np.asarray(lay.primary, dtype=int)
+        self.booster_of = np.asarray(lay.booster)
+        self.adjoint_booster_of = np.asarray(lay.adjoint_booster)
+        # The construction's τ_s, not the caller's crossing thresholds (`taus`).
+        self.tau_dyn = par.tau(np.arange(1, H + 1))
+        # The V-free part of Q(a0) − Q(a1) at primary s: r_s − γ²τ_{s−1} + γ²pτ_{s−2}, where
+        # γ²τ_{s−1} = √γ·r_s, so the first difference (~0.7% of r_s) is r_s(1 − √γ).
+        self.g01_primary_const = (-par.reward(s) * math.expm1(0.5 * math.log1p(-(1.0 - g)))
+                                  + g ** 2 * p * par.tau(s - 2))
+        self.g01_buffer = (-2.0 * g ** 2, -2.0 * g ** 4)  # S₁, S₂: rewards ∓γ², ∓γ⁴
+        self.buffers = (lay.s1, lay.s2)
+        self.gamma, self.p = g, p
+
+    def _q_gaps(self, pi, v):
+        """G[s, 0, 1] = Q_a0 − Q_a1 and G[s, 0, 2] = Q_a0 − Q_a2 from Li et al.'s construction.
+
+        With D_s = V(s) − τ_s (key states, S₁, S₂ for s = 1, 2) and the adjoints' a0 reward
+        γτ_s, V(s̄) = π₀γτ_s + π₁γV(s) gives (exactly; the identity behind Li et al.'s Lemma 8)
+            Δ_s := V(s̄) − γτ_s = γ π(a1|s̄) D_s,
+        and then, action by action (Li et al. §3, Step 7):
+            adjoint s̄:     Q0 − Q1 = γτ_s − γV(s)                      = −γ D_s
+            booster B_s:   Q0 − Q1 = 0.9γτ_s + 0.1γV(s) − γV(s)         = −0.9γ D_s
+            booster B_s̄:   Q0 − Q1 = 0.9γ²τ_s + 0.1γV(s̄) − γV(s̄)       = −0.9γ Δ_s
+            primary s:     Q0 − Q2 = γ²pτ_{s−2} − pγV((s−2)̄)            = −pγ Δ_{s−2}
+                           Q0 − Q1 = r_s + γ²pτ_{s−2} − γV((s−1)̄)
+                                   = r_s(1 − √γ) + γ²pτ_{s−2} − γΔ_{s−1}
+            S₁, S₂:        Q0 − Q1 = −2γ², −2γ⁴.
+        Entries of actions a state lacks are 0 or unused (masked later).
+        """
+        g, p = self.gamma, self.p
+        D = v[self.key_of] - self.tau_dyn
+        Delta = g * pi[self.adjoint_of, A1] * D
+        g01 = np.zeros(self.S)
+        g02 = np.zeros(self.S)
+        g01[self.adjoint_of] = -g * D
+        g01[self.booster_of] = -0.9 * g * D
+        g01[self.adjoint_booster_of] = -0.9 * g * Delta
+        g01[list(self.buffers)] = self.g01_buffer
+        if self.primary_of.size:
+            g01[self.primary_of] = self.g01_primary_const - g * Delta[1:-1]
+            g02[self.primary_of] = -p * g * Delta[:-2]
+        return g01, g02
+
+    def advantages(self, pi, v):
+        """A_a = Σ_b π_b (Q_a − Q_b) [S, A] from the closed-form gaps; 0 on masked actions."""
+        g01, g02 = self._q_gaps(pi, v)
+        g12 = g02 - g01
+        p0, p1, p2 = pi[:, A0], pi[:, A1], pi[:, A2]
+        adv = np.stack([p1 * g01 + p2 * g02, -p0 * g01 + p2 * g12, -p0 * g02 - p1 * g12], 1)
+        return np.where(self.mask, adv, 0.0)
 
     def reduce(self, theta):
         """Free logits of θ [S, A] after removing each state's mean (which the flow keeps)."""
@@ -731,8 +803,10 @@ class _FlowSystem:
         return (self.E @ x).reshape(self.S, self.A)
 
     def _solve(self, x):
+        """(π, LU, V, Q, A, d) with A from `advantages`, not from the generic Q differences."""
         pi = self.ev.policy(self.theta(x))
-        return (pi, *self.ev.evaluate(pi))
+        lu, v, q, _, d = self.ev.evaluate(pi)
+        return pi, lu, v, q, self.advantages(pi, v), d
 
     def rhs(self, x):
         pi, _, _, _, adv, d = self._solve(x)
@@ -789,7 +863,7 @@ def flow_crossing_times(params: HardParams | Problem, taus=None, t_max: float = 
                         rtol: float = 1e-6, atol: float = 1e-8, step_size: float | None = None,
                         mean_eps: float = MEAN_GAP_EPS, max_eps: float = MAX_GAP_EPS,
                         t_start: float = 1.0, max_steps: int = 200_000,
-                        theta0=None) -> Crossings:
+                        theta0=None, snapshots=()) -> Crossings:
     """Crossing times of the gradient flow dθ/dT = ∇V(μ), reported in iterations t = T/η.
 
     The flow (per-state gradient, as unlumped softmax PG follows) is integrated in t
@@ -806,8 +880,10 @@ def flow_crossing_times(params: HardParams | Problem, taus=None, t_max: float = 
       clock's error control rtol·|ℓ| is relative to the time since the last event.
 
     Crossings are located on the dense output by brentq. Accuracy: rtol = 1e-6 reproduces
-    rtol = 1e-9 to ~2e-6 relative on H = 10, |S| = 1e12; a plain-t integration with restarts
-    gives the same t_s to 4 digits at H = 12 (two orders of magnitude more steps).
+    rtol = 1e-9 to ~2e-6 relative on H = 10, |S| = 1e12, and rtol = 1e-5 reproduces
+    rtol = 1e-8 to 1e-4 relative at H = 12, 14 (|S| = 50(1−γ)⁻⁶). Tolerances cannot show
+    an error in the right-hand side itself: that accuracy rests on `_FlowSystem`'s
+    closed-form advantages, checked component by component against mpmath.
 
     Args:
         taus: thresholds τ_s for key states s = 1..H (default 0.5γ^{2s/3}).
@@ -816,10 +892,12 @@ def flow_crossing_times(params: HardParams | Problem, taus=None, t_max: float = 
         step_size: η converting flow time into iterations (default 0.99(1−γ)²/5).
         t_start: iterations integrated plainly in t before switching to σ.
         theta0: initial logits [S, A] (default 0); per-state means are dropped.
+        snapshots: iteration counts at which to keep the state: the first step ending at
+            or after each is recorded (not interpolated), as long as the run gets there.
 
     Returns:
         `Crossings` with fractional iterations; extra has solver statistics (steps,
-        restarts, seconds), t_end and the final θ.
+        restarts, seconds), t_end, the final θ and "snapshots", a list of (t, θ).
 
     Raises:
         ValueError: on bad arguments or a failed integration.
@@ -849,6 +927,13 @@ def flow_crossing_times(params: HardParams | Problem, taus=None, t_max: float = 
     hit[fs.observe(x) <= 0] = 0.0
     stats = {"steps": 0, "restarts": 0}
     wall = time.perf_counter()
+    pending = sorted(float(u) for u in snapshots)
+    kept = []
+
+    def keep(t, y):
+        while pending and t >= pending[0]:
+            pending.pop(0)
+            kept.append((float(t), fs.theta(y[:n])))
 
     def record(sol, clock):
         """Criteria first met inside the last step, located on its dense output."""
@@ -878,6 +963,7 @@ def flow_crossing_times(params: HardParams | Problem, taus=None, t_max: float = 
     while sol.status == "running" and np.isnan(hit).any():
         step(sol, sol.t)
         record(sol, lambda u, y: float(u))
+        keep(float(sol.t), sol.y)
     t_now = float(sol.t)
 
     def arc_solver(x0, log_t0):
@@ -890,13 +976,14 @@ def flow_crossing_times(params: HardParams | Problem, taus=None, t_max: float = 
     while np.isnan(hit).any() and t_now < t_max and stats["steps"] < max_steps:
         step(sol, t_now)
         t_now = math.exp(log_t0 + sol.y[-1])
+        keep(t_now, sol.y)
         if record(sol, lambda u, y, l0=log_t0: math.exp(l0 + y[-1])):
             log_t0 += sol.y[-1]
             sol = arc_solver(sol.y[:-1], log_t0)
             stats["restarts"] += 1
     opt = lambda v: None if np.isnan(v) or v > t_max else float(v)  # noqa: E731
     extra = {**stats, "seconds": time.perf_counter() - wall, "t_end": t_now,
-             "theta": fs.theta(sol.y[:n])}
+             "theta": fs.theta(sol.y[:n]), "snapshots": kept}
     return Crossings({s: opt(hit[s - 1]) for s in range(1, H + 1)}, opt(hit[H]),
                      opt(hit[H + 1]), t_now, eta, extra)
 
@@ -1123,6 +1210,23 @@ def table_rows(rows: list[dict]) -> list[dict]:
                     "pg_iters_max_gap_0.15": r["pg_max_gap_iter"],
                     "npg_iters_max_gap_0.15": r["npg_max_gap_iter"],
                     "pg_log10_t_H": logs[-1] if logs else None})
+    return out
+
+
+def crossing_rows(rows: list[dict]) -> list[dict]:
+    """log₁₀ t_s of softmax PG for the primary states s = 3..H, one row per `hard_study` row
+    of the regimes and the sweep; columns up to the largest H (None past a row's own H or
+    where s has not crossed)."""
+    rows = [r for r in rows if r.get("group") in ("regimes", "sweep")]
+    top = max((r["H"] for r in rows), default=2)
+    out = []
+    for r in rows:
+        logs = dict(zip(r["key_states"], r["pg_log10_crossing"]))
+        row = {"group": r["group"], "regime": r["regime"] or "", "H": r["H"],
+               "num_states": r["num_states"]}
+        row.update({f"s={s}": None if logs.get(s) is None else round(logs[s], 3)
+                    for s in range(3, top + 1)})
+        out.append(row)
     return out
 
 
