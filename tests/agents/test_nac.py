@@ -159,7 +159,14 @@ def test_nac_finds_the_optimal_gain_while_reinforce_collapses_sigma(comparison):
     assert nac.steps == exact.steps
     np.testing.assert_allclose(nac.k, exact.k, atol=0.01)
     np.testing.assert_allclose(nac.sigma, exact.sigma, atol=0.01)
-    np.testing.assert_allclose(nac.J, np.asarray(lqr_return(LQR, nac.k, nac.sigma)))
+    # J along the path from theory.md §7's closed form, written out here rather than through
+    # lqr_return (which the path itself calls): M = (m₀ + γB²σ²/(1−γ)) / (1 − γa²).
+    k, sig, g = np.asarray(nac.k), np.asarray(nac.sigma), LQR.gamma
+    a = LQR.A + LQR.B * k
+    m = (LQR.m0 + g * LQR.B ** 2 * sig ** 2 / (1 - g)) / (1 - g * a ** 2)
+    np.testing.assert_allclose(nac.J, -(LQR.Q + LQR.R * k ** 2) * m - LQR.R * sig ** 2 / (1 - g),
+                               rtol=1e-6)
+    assert float(lqr_return(LQR, K, SIGMA)) == pytest.approx(-9.5806, abs=1e-4)  # theory.md
 
 
 def test_comparison_is_deterministic_given_the_seed(comparison):

@@ -76,6 +76,37 @@ def test_td3_critic_loss_equals_independent_computation():
     np.testing.assert_allclose(metrics["critic_loss"], expected, rtol=1e-5)
 
 
+@pytest.mark.parametrize("algo", ["td3", "ddpg"])
+def test_critic_loss_through_the_agent_with_its_target(algo):
+    """TD3: twin critics, target action smoothed with the update's own key (the split of
+    state.key), min over both targets. DDPG: one critic and the plain target μ'(s')."""
+    cfg = dataclasses.replace(agent_config(algo), **SMALL)
+    agent = make_td3(cfg, OBS, ACT)
+    state = agent.init(jax.random.key(4))
+    b = batch(3)
+    _, metrics = agent.update(state, b, False)
+    n = 2 if algo == "td3" else 1
+    actor = DeterministicActor(cfg.actor_hidden, ACT, cfg.activation)
+    critic = EnsembleCritic(cfg.critic_hidden, cfg.activation, n)
+    as_tree, ctree = agent.networks["actor"].tree, agent.networks["critic"].tree
+    a2 = actor.apply(as_tree(state.target_actor), b["next_obs"])
+    if algo == "td3":
+        a2 = smoothed_target_action(jax.random.split(state.key)[1], a2, 0.2, 0.5)
+    q2 = np.asarray(critic.apply(ctree(state.target_critic), b["next_obs"], a2))
+    assert q2.shape == (n, B)
+    y = np.asarray(b["reward"]) + cfg.gamma * (1 - np.asarray(b["terminated"])) * q2.min(0)
+    q = np.asarray(critic.apply(ctree(state.critic), b["obs"], b["action"]))
+    np.testing.assert_allclose(metrics["critic_loss"], ((q - y) ** 2).mean(axis=1).sum(),
+                               rtol=1e-5)
+    if algo == "td3":
+        # The smoothing is really there: without it the loss differs.
+        plain = np.asarray(critic.apply(ctree(state.target_critic), b["next_obs"],
+                                        actor.apply(as_tree(state.target_actor),
+                                                    b["next_obs"]))).min(0)
+        y0 = np.asarray(b["reward"]) + cfg.gamma * (1 - np.asarray(b["terminated"])) * plain
+        assert abs(((q - y0) ** 2).mean(axis=1).sum() - float(metrics["critic_loss"])) > 1e-4
+
+
 def test_td3_delayed_actor_and_targets():
     cfg, agent, state = _td3()
     critic_only, m = agent.update(state, batch(), False)
