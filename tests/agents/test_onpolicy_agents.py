@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from pglab.agents import ALGORITHMS, A2CConfig, PPOConfig, ReinforceConfig, TRPOConfig
-from pglab.agents.onpolicy import ActionSpec
+from pglab.agents.onpolicy import ActionSpec, value_net
 from pglab.agents.reinforce import episode_masks, episode_returns
 from pglab.losses import adaptive_kl_beta
 from pglab.optim import fisher_vector_product
@@ -94,23 +94,40 @@ def test_ppo_kl_penalty_adapts_beta_by_the_rule(action):
 
 
 def test_ppo_first_minibatch_gradient_is_the_policy_gradient():
-    """At θ = θ_old the clipped surrogate's gradient equals the vanilla PG gradient (r = 1)."""
-    agent, _ = build("ppo", CONT, minibatch_size=64, advantage_normalization=False)
-    agent_a2c, _ = build("a2c", CONT)
+    """PPO's own update, one epoch of one minibatch: at θ = θ_old the clipped surrogate's
+    gradient is the vanilla policy gradient (r = 1), so the gradient the update took (its
+    logged norm, and the direction of its first Adam step) is that of
+    −mean(log π · Â) + c_v · value loss − c_e · entropy, computed here by hand."""
+    from pglab.losses import gae, policy_gradient_loss
+
+    agent, update = build("ppo", CONT, minibatch_size=T * E, epochs=1,
+                          code_level_optimizations=False, entropy_coef=0.01)
+    cfg, pol = agent.config, agent.policy
     state = agent.init(jax.random.key(3))
-    obs = jnp.asarray(np.random.default_rng(0).normal(size=(64, O)), jnp.float32)
-    act = jnp.asarray(np.random.default_rng(1).normal(size=(64, 2)), jnp.float32)
-    adv = jnp.asarray(np.random.default_rng(2).normal(size=64), jnp.float32)
-    pol = agent.policy
-    from pglab.losses import clipped_surrogate_loss, policy_gradient_loss
-    old_lp = pol.log_prob(pol.dist(state["policy"], obs), act)
-    g_clip = jax.grad(lambda p: clipped_surrogate_loss(
-        pol.log_prob(pol.dist(p, obs), act), jax.lax.stop_gradient(old_lp), adv, 0.2)[0])(
-        state["policy"])
-    g_pg = jax.grad(lambda p: policy_gradient_loss(pol.log_prob(pol.dist(p, obs), act), adv))(
-        state["policy"])
-    np.testing.assert_allclose(g_clip, g_pg, rtol=1e-5, atol=1e-7)
-    assert agent_a2c.policy.net.size == pol.net.size
+    r = rollout(7, CONT)
+    new_state, m = update(state, r, jnp.float32(1.0))
+
+    vnet = value_net(cfg, O)   # the same architecture and init as the agent's
+    values = vnet.apply(state["value"], r["obs"])
+    adv, ret = gae(r["reward"], values, vnet.apply(state["value"], r["next_obs"]),
+                   r["terminated"], r["truncated"], cfg.gamma, cfg.gae_lambda)
+    obs, act = r["obs"].reshape(T * E, O), r["action"].reshape(T * E, 2)
+    adv, ret, values = adv.reshape(-1), ret.reshape(-1), values.reshape(-1)
+
+    def loss(params):
+        d = pol.dist(params["policy"], obs)
+        pg = policy_gradient_loss(pol.log_prob(d, act), adv)
+        vf = 0.5 * jnp.mean((vnet.apply(params["value"], obs) - ret) ** 2)
+        return pg + cfg.value_coef * vf - cfg.entropy_coef * pol.entropy(d).mean()
+
+    g = jax.grad(loss)({"policy": state["policy"], "value": state["value"]})
+    norm = float(jnp.sqrt(sum(jnp.vdot(x, x) for x in jax.tree.leaves(g))))
+    np.testing.assert_allclose(float(m["grad_norm"]), norm, rtol=1e-4)
+    # Adam's first step is −lr · g / (|g| + ε) elementwise (bias-corrected moments).
+    step = np.asarray(new_state["policy"] - state["policy"])
+    gp = np.asarray(g["policy"])
+    np.testing.assert_allclose(step, -cfg.lr * gp / (np.abs(gp) + cfg.adam_eps), rtol=1e-3,
+                               atol=1e-8)
 
 
 def test_code_level_switches_follow_the_master_flag_unless_set():
