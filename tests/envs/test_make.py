@@ -223,3 +223,19 @@ def test_env_spec_validates():
                 max_episode_steps=None)
     with pytest.raises(ValueError, match="obs_dim"):
         EnvSpec(obs_dim=0, act_dim=1, act_low=[-1], act_high=[1], max_episode_steps=None)
+
+
+def test_pglab_envs_by_module_id_in_a_process_that_never_imported_pglab():
+    """README: gymnasium.make("pglab.envs:pglab/…") works without importing pglab first."""
+    import subprocess
+    import sys
+
+    code = ("import sys, gymnasium as gym\n"
+            "assert not any(m == 'pglab' or m.startswith('pglab.') for m in sys.modules)\n"
+            "for i in ('pglab/LQR-v0', 'pglab/TwoState-v0', 'pglab/ContinuousBandit-v0'):\n"
+            "    env = gym.make('pglab.envs:' + i); env.reset(seed=0); print(env.spec.id)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.split() == ["pglab/LQR-v0", "pglab/TwoState-v0",
+                                  "pglab/ContinuousBandit-v0"]
