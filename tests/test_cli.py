@@ -105,9 +105,14 @@ def test_bad_npz_file_is_refused(capsys, tmp_path):
 
 
 def test_console_script_is_installed():
-    out = subprocess.run([sys.executable, "-m", "pglab.cli", "--help"], capture_output=True,
-                         text=True, check=True).stdout
-    assert "theory" in out
+    """The `pglab` script pyproject installs next to this interpreter, not `python -m`."""
+    from pathlib import Path
+
+    script = Path(sys.executable).parent / "pglab"
+    assert script.is_file(), f"{script}: no console script (pip install -e . installs it)"
+    out = subprocess.run([str(script), "--help"], capture_output=True, text=True,
+                         check=True).stdout
+    assert "theory" in out and "train" in out and "sweep" in out
 
 
 def test_theory_compare_writes_plot_and_table(capsys, tmp_path):

@@ -65,12 +65,12 @@ def test_multi_seed_equals_single_seed(tmp_path, algo, env):
     assert c[-1]["value_loss"] != ta[-1]["value_loss"]
 
 
-@pytest.mark.parametrize("algo,vectorization", [("ppo", "sync"), ("reinforce", "sync")])
-def test_resume_from_a_mid_run_checkpoint_continues_exactly(tmp_path, algo, vectorization):
+@pytest.mark.parametrize("algo", ["ppo", "reinforce"])
+def test_resume_from_a_mid_run_checkpoint_continues_exactly(tmp_path, algo):
     """A run that lost its last checkpoint (killed after the one at 256) and is rerun gives
     the same files as a run that never stopped: mid-episode env snapshots, normalisers,
     keys and the learning-rate schedule all survive."""
-    loop = dataclasses.replace(LOOP, vectorization=vectorization, checkpoint_every=128)
+    loop = dataclasses.replace(LOOP, vectorization="sync", checkpoint_every=128)
     full = spec(tmp_path / "full", [0], algo, loop=loop)
     train(full, quiet=True)
     cut = dataclasses.replace(full, out=tmp_path / "cut")
@@ -125,15 +125,26 @@ def test_run_directory_layout_and_rerun_is_a_no_op(tmp_path):
 
 
 def test_async_vectorization_trains_and_resumes_with_fresh_episodes(tmp_path):
-    loop = dataclasses.replace(LOOP, vectorization="async", steps=256, eval_every=128)
-    s = spec(tmp_path / "run", [0], "ppo", "CartPole-v1", loop=loop)
-    train(s, quiet=True)
-    (tmp_path / "run" / "done.json").unlink()
+    """Async sub-envs cannot be snapshotted: a resume restarts their episodes, seeded
+    deterministically. Rows before the checkpoint survive as they were, the episode count
+    goes on from the checkpoint, and two copies resumed the same way agree exactly."""
     import shutil
-    shutil.rmtree(tmp_path / "run" / "checkpoints" / "step_000000256")
-    train(s, quiet=True)
-    rows = read_csv(tmp_path / "run" / "train.csv")
-    assert [r["step"] for r in rows] == ["128", "256"]
+
+    loop = dataclasses.replace(LOOP, vectorization="async", steps=256, eval_every=128)
+    runs = []
+    for name in ("one", "two"):
+        s = spec(tmp_path / name, [0], "ppo", "CartPole-v1", loop=loop)
+        train(s, quiet=True)
+        before = read_csv(tmp_path / name / "train.csv")
+        (tmp_path / name / "done.json").unlink()
+        shutil.rmtree(tmp_path / name / "checkpoints" / "step_000000256")
+        train(s, quiet=True)
+        rows = read_csv(tmp_path / name / "train.csv")
+        assert [r["step"] for r in rows] == ["128", "256"]
+        assert rows[0] == before[0]
+        assert int(rows[1]["episodes"]) > int(rows[0]["episodes"])
+        runs.append((strip(rows), strip(read_csv(tmp_path / name / "eval.csv"))))
+    assert runs[0] == runs[1]
 
 
 def _cli(capsys, *args):
