@@ -82,10 +82,12 @@ def test_a_cpu_pair_puts_xla_on_one_cpu_and_the_caller_on_the_other():
     with training_cpus((update, host)) as used:
         assert used == TrainingCPUs(update, host)
         assert os.sched_getaffinity(0) == {host}
+        (jnp.ones((64, 64)) @ jnp.ones((64, 64))).block_until_ready()  # XLA's pool exists now
         masks = _thread_masks()
-        for name in [n for n in masks if n.startswith("tf_")]:   # XLA's pool
+        pool = [n for n in masks if n.startswith("tf_")]            # XLA's pool threads
+        assert pool, f"no XLA pool thread found among {sorted(masks)}"
+        for name in pool:
             assert masks[name] == {update}, name
-        jnp.ones(3).block_until_ready()
     assert os.sched_getaffinity(0) == before
     with training_cpus("one") as used:
         assert used.host is None and os.sched_getaffinity(0) == {used.update}
