@@ -236,6 +236,50 @@ def test_sac_update_and_temperature_direction():
     assert not np.array_equal(jax.random.key_data(s2.key), jax.random.key_data(state.key))
 
 
+def test_sac_losses_and_temperature_step_by_hand():
+    """SAC's critic, actor and temperature terms (Haarnoja et al. 2018b, eqs. 5, 7, 18) in
+    numpy from the networks' outputs and the update's own keys (state.key split in three)."""
+    from pglab.networks import TanhGaussianActor
+
+    cfg = SACConfig(**SMALL)
+    agent = make_sac(cfg, OBS, ACT)
+    state = agent.init(jax.random.key(6))
+    b = batch(4)
+    new, m = agent.update(state, b, True)
+    _, k_target, k_actor = jax.random.split(state.key, 3)
+    actor = TanhGaussianActor(cfg.actor_hidden, ACT, cfg.activation)
+    critic = EnsembleCritic(cfg.critic_hidden, cfg.activation, 2)
+    atree, ctree = agent.networks["actor"].tree, agent.networks["critic"].tree
+    alpha = float(np.exp(state.log_alpha))
+
+    def sample(key, params, obs):
+        mean, log_std = (np.asarray(x, np.float64) for x in actor.apply(atree(params), obs))
+        eps = np.asarray(jax.random.normal(key, mean.shape, jnp.float32), np.float64)
+        u, std = mean + np.exp(log_std) * eps, np.exp(log_std)
+        log_n = -0.5 * ((u - mean) / std) ** 2 - np.log(std) - 0.5 * np.log(2 * np.pi)
+        return np.tanh(u), np.sum(log_n - np.log(1 - np.tanh(u) ** 2), axis=-1)
+
+    a2, logp2 = sample(k_target, state.actor, b["next_obs"])
+    q2 = np.asarray(critic.apply(ctree(state.target_critic), b["next_obs"],
+                                 jnp.asarray(a2, jnp.float32)), np.float64)
+    y = np.asarray(b["reward"]) + cfg.gamma * (1 - np.asarray(b["terminated"])) * (
+        q2.min(0) - alpha * logp2)
+    q = np.asarray(critic.apply(ctree(state.critic), b["obs"], b["action"]), np.float64)
+    np.testing.assert_allclose(m["critic_loss"], 0.5 * ((q - y) ** 2).mean(axis=1).sum(),
+                               rtol=1e-4)
+    # The actor step uses the freshly updated critic.
+    a, logp = sample(k_actor, state.actor, b["obs"])
+    qa = np.asarray(critic.apply(ctree(new.critic), b["obs"], jnp.asarray(a, jnp.float32)))
+    np.testing.assert_allclose(m["actor_loss"], np.mean(alpha * logp - qa.min(0)), rtol=1e-4)
+    np.testing.assert_allclose(m["entropy"], -logp.mean(), rtol=1e-4)
+    # Temperature: gradient −mean(log π + H̄) with H̄ = −dim(A); Adam's first step is
+    # −lr · g / (|g| + ε).
+    g = -np.mean(logp - ACT)
+    np.testing.assert_allclose(float(new.log_alpha),
+                               float(state.log_alpha) - cfg.alpha_lr * g / (abs(g) + 1e-8),
+                               rtol=1e-6)
+
+
 @pytest.mark.parametrize("field,value,needle", [
     ("actor_lr", -1e-3, "actor_lr must lie in"), ("tau", 1.5, "tau must lie in"),
     ("gamma", 1.0, "gamma must lie in"), ("actor_optimizer", "sgd", "actor_optimizer"),
