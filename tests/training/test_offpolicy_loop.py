@@ -155,16 +155,21 @@ def test_foreign_or_damaged_checkpoint_is_a_clear_error(capsys, tmp_path):
     assert main([*args, "--out", str(tmp_path / "a")]) == 0
     (tmp_path / "a" / "done.json").unlink()
     step, ckpt = latest_checkpoint(tmp_path / "a" / "checkpoints")
+    # A damaged newest checkpoint: the resume says so and falls back to the older one.
     (ckpt / "agent.npz").write_bytes(b"not a checkpoint")
     code, err = _cli(capsys, *args, "--out", str(tmp_path / "a"))
-    assert code == 2 and "unreadable checkpoint" in err
-    # a checkpoint of another network size, written in the right format
+    err = " ".join(err.split())
+    assert code == 0 and f"{ckpt / 'agent.npz'}: damaged" in err and "step 100" in err
+    # a checkpoint of another network size, written in the right format (by a pglab from
+    # before checkpoint manifests, which is where such checkpoints come from)
+    (tmp_path / "a" / "done.json").unlink()
     from pglab.training.checkpoint import save_pytree
     other = spec(tmp_path / "unused", [0], actor_hidden=(8,))
     progs = programs(other.algo, other.agent, 3, 1)
     save_pytree(progs.typed(jax.tree_util.tree_map(lambda x: x[0],
                                                    progs.init_states([0]))),
                 ckpt / "agent.npz")
+    (ckpt / "COMPLETE").write_text("ok\n")
     code, err = _cli(capsys, *args, "--out", str(tmp_path / "a"))
     assert code == 2 and "different state structure" in " ".join(err.split())
 

@@ -14,15 +14,25 @@
 Every task is `pglab.training.train` on a run directory, which skips finished runs and
 resumes interrupted ones from their checkpoints, truncating their CSVs to the checkpoint;
 so a retried or rerun task never duplicates or loses rows, and rerunning a whole sweep
-continues it.
+continues it. A run directory is trained by one process at a time (its lock,
+`pglab.training.lock`): a run that another process is training is skipped and reported.
+
+Workers die with the process that launched them: a pool worker gets the parent-death signal
+(Linux) and, everywhere, a watchdog thread on its parent; a Ray task on the driver's host
+watches the driver. Without that, a killed sweep's workers went on training their runs
+beside the rerun's workers.
 """
 
 from __future__ import annotations
 
 import concurrent.futures as cf
+import ctypes
 import dataclasses
 import multiprocessing
 import os
+import signal
+import socket
+import sys
 import threading
 import time
 from pathlib import Path
@@ -175,13 +185,17 @@ def _run_task(specs: Sequence[Any]) -> list[str]:
     """Train one task; returns the errors of its runs that failed (empty: all finished).
 
     One diverging grid point stops its whole batch, so a failed batch goes on point by point
-    from the checkpoints: only the points that fail alone are failures.
+    from the checkpoints: only the points that fail alone are failures. A run that another
+    process trains is skipped (the batch trains its other runs first).
     """
     from pglab.training import train, train_batch
+    from pglab.training.lock import RunLocked
 
     try:
         train_batch(specs, quiet=True)
         return []
+    except RunLocked as e:
+        return [f"skipped: {e}"]
     except ValueError as e:  # a diverged or refused run: the others go on
         if len(specs) == 1:
             return [str(e)]
@@ -189,9 +203,53 @@ def _run_task(specs: Sequence[Any]) -> list[str]:
     for spec in specs:
         try:
             train(spec, quiet=True)
+        except RunLocked as e:
+            errors.append(f"skipped: {e}")
         except ValueError as e:
             errors.append(str(e))
     return errors
+
+
+_PR_SET_PDEATHSIG = 1
+_watched: set[int] = set()
+
+
+def _die_with(pid: int, parent: bool) -> None:
+    """SIGKILL this process as soon as process ``pid`` (its ``parent``, or another process
+    on this host) is gone; once per process and pid."""
+    if pid in _watched:
+        return
+    _watched.add(pid)
+    if parent and sys.platform.startswith("linux"):
+        try:
+            ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL),
+                                                    0, 0, 0)
+        except (OSError, AttributeError):
+            pass
+    # The signal fires only for a parent that dies after prctl, and only on Linux; the
+    # watchdog covers the rest (and the Ray case, where the driver is not the parent).
+    alive = (lambda: os.getppid() == pid) if parent else (lambda: _alive(pid))
+    threading.Thread(target=_watch, args=(alive,), name="pglab-parent-watch",
+                     daemon=True).start()
+
+
+def _watch(alive: Callable[[], bool], period: float = 0.5) -> None:
+    while alive():
+        time.sleep(period)
+    os.kill(os.getpid(), signal.SIGKILL)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    try:   # a killed process nobody has reaped yet is a zombie: dead for our purpose
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except (OSError, IndexError):
+        return True
 
 
 def _run_local(tasks: list[Task], status: SweepStatus, **_: Any) -> None:
@@ -205,7 +263,8 @@ def _run_local(tasks: list[Task], status: SweepStatus, **_: Any) -> None:
             status.running.discard(i)
 
 
-def _pin_worker(cpus) -> None:
+def _init_worker(cpus, parent: int) -> None:
+    _die_with(parent, parent=True)
     # Each pool process takes one CPU of the queue, so N workers use N distinct cores.
     if hasattr(os, "sched_setaffinity"):
         try:
@@ -229,7 +288,8 @@ def _run_process(tasks: list[Task], status: SweepStatus, workers: int = 2,
             cpus.put(allowed[k % len(allowed)])
         broken = False
         with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
-                                    initializer=_pin_worker, initargs=(cpus,)) as pool:
+                                    initializer=_init_worker,
+                                    initargs=(cpus, os.getpid())) as pool:
             futures = {}
             for i, specs in pending.items():
                 attempts[i] += 1
@@ -264,13 +324,15 @@ def _run_ray(tasks: list[Task], status: SweepStatus, address: str | None = None,
                  configure_logging=False)
         started = True
     try:
-        remote = ray.remote(num_cpus=1, max_retries=retries, retry_exceptions=False)(_run_task)
+        remote = ray.remote(num_cpus=1, max_retries=retries,
+                            retry_exceptions=False)(_run_ray_task)
+        driver = (os.getpid(), socket.gethostname())
         refs = {}
         for i, t in enumerate(tasks):
             # A task holds one Ray CPU: its runs must not take a second for the envs.
             specs = tuple(dataclasses.replace(s, cpu="one") if s.cpu == "auto" else s
                           for s in t.specs)
-            refs[remote.remote(specs)] = i
+            refs[remote.remote(specs, driver)] = i
             status.running.add(i)
         waiting = list(refs)
         while waiting:
@@ -288,6 +350,13 @@ def _run_ray(tasks: list[Task], status: SweepStatus, address: str | None = None,
     finally:
         if started:
             ray.shutdown()
+
+
+def _run_ray_task(specs: Sequence[Any], driver: tuple[int, str]) -> list[str]:
+    # Another host cannot watch the driver's pid; Ray ends a dead driver's tasks there.
+    if driver[1] == socket.gethostname():
+        _die_with(driver[0], parent=False)
+    return _run_task(specs)
 
 
 _BACKENDS: dict[str, Callable] = {"local": _run_local, "process": _run_process, "ray": _run_ray}

@@ -17,6 +17,7 @@ are seeded with ``seed + eval_seed_offset`` at each evaluation, with the noisele
 from __future__ import annotations
 
 import collections
+import contextlib
 import dataclasses
 import functools
 import json
@@ -41,11 +42,11 @@ from pglab.io import atomic_write
 from pglab.progress import training_progress
 from pglab.runtime import TrainingCPUs, training_cpus
 from pglab.training.evaluation import evaluate
-from pglab.training.checkpoint import (CheckpointError, latest_checkpoint, load_pytree,
-                                       prune_checkpoints, save_pytree, write_checkpoint)
+from pglab.training.checkpoint import CheckpointError, load_pytree, resume_steps, save_pytree
+from pglab.training.lock import RunLocked
 from pglab.training.update_thread import Pending, update_calls
-from pglab.training.rundir import (EVAL_COLUMNS, TRAIN_COLUMNS, CSVLog, prepare_run_dir,
-                                   read_json, versions, write_done)
+from pglab.training.rundir import (EVAL_COLUMNS, TRAIN_COLUMNS, CSVLog, claim_run_dir,
+                                   read_json, save_checkpoint, versions, write_done)
 
 __all__ = ["LoopConfig", "RunSpec", "TrainingDiverged", "train", "train_batch", "batch_key",
            "run_dirs", "evaluate"]
@@ -466,14 +467,6 @@ def _tensorboard_writers(lanes: Sequence[Lane]) -> list:
     return [SummaryWriter(str(lane.run_dir / "tensorboard")) for lane in lanes]
 
 
-def _ready_lanes(spec: RunSpec, dirs: list[Path]) -> list[tuple[int, Path, str]]:
-    out = []
-    for seed, d in zip(spec.seeds, dirs):
-        status = prepare_run_dir(d, spec.config_json(seed))
-        out.append((seed, d, status))
-    return out
-
-
 def train(spec: RunSpec, quiet: bool = False) -> list[dict]:
     """Train every seed of ``spec`` to ``spec.loop.steps``, resuming what exists on disk.
 
@@ -530,25 +523,40 @@ Member = tuple[Any, int, Path]
 def train_pending(entries: Sequence[tuple[Any, list[Path]]],
                   train_group: Callable[[list[Member], int], list[dict]]
                   ) -> list[list[dict]]:
-    """Claim every run directory of every (spec, dirs) entry, skip the finished ones, and
-    train the rest with ``train_group(members, start)``: lanes resumed from the same
-    checkpoint step train together (one vmapped group), different steps as separate
-    groups. Returns each entry's summaries, one per seed, in seed order."""
+    """Claim every run directory of every (spec, dirs) entry (`claim_run_dir`: its lock is
+    held until training ends), skip the finished ones, and train the rest with
+    ``train_group(members, start)`` from the verified checkpoint `resume_steps` picks: lanes
+    resumed from the same step train together (one vmapped group), different steps as
+    separate groups. A run that another process is training is left to it: the others
+    train, then `RunLocked` names it. Returns each entry's summaries, one per seed, in seed
+    order."""
     summaries: dict[tuple[int, int], dict] = {}
     groups: dict[int, list[Member]] = collections.defaultdict(list)
     owner: dict[Path, int] = {}
-    for e, (spec, dirs) in enumerate(entries):
-        for seed, d, s in _ready_lanes(spec, dirs):
-            if s == "done":
-                summaries[e, seed] = read_json(d / "done.json")
-                continue
-            latest = latest_checkpoint(d / "checkpoints")
-            groups[latest[0] if latest else 0].append((spec, seed, d))
-            owner[d] = e
-    for start in sorted(groups):
-        members = groups[start]
-        for (_, seed, d), summary in zip(members, train_group(members, start)):
-            summaries[owner[d], seed] = summary
+    pending: list[Member] = []
+    locked: list[str] = []
+    with contextlib.ExitStack() as held:
+        for e, (spec, dirs) in enumerate(entries):
+            for seed, d in zip(spec.seeds, dirs):
+                try:
+                    status = held.enter_context(claim_run_dir(d, spec.config_json(seed)))
+                except RunLocked as err:
+                    locked.append(str(err))
+                    continue
+                if status == "done":
+                    summaries[e, seed] = read_json(d / "done.json")
+                    continue
+                pending.append((spec, seed, d))
+                owner[d] = e
+        for member, start in zip(pending, resume_steps([d / "checkpoints"
+                                                        for _, _, d in pending])):
+            groups[start].append(member)
+        for start in sorted(groups):
+            members = groups[start]
+            for (_, seed, d), summary in zip(members, train_group(members, start)):
+                summaries[owner[d], seed] = summary
+    if locked:
+        raise RunLocked("; ".join(locked))
     return [[summaries[e, s] for s in spec.seeds] for e, (spec, _) in enumerate(entries)]
 
 
@@ -650,12 +658,11 @@ def _train_group(members: list[Member], start: int, env_spec, quiet: bool,
                     "wall_time": wall(),
                     "pending_action": None if pend is None else pend[i].tolist()}
             state_i = progs.typed(_index(states, i))
-            write_checkpoint(lane.run_dir / "checkpoints", step, {
+            save_checkpoint(lane.run_dir, step, {
                 "agent.npz": lambda p, s=state_i: save_pytree(s, p, {"step": step}),
                 "replay.npz": lane.buffer.save,
                 "loop.json": lambda p, h=host: atomic_write(p, json.dumps(h)),
-            })
-            prune_checkpoints(lane.run_dir / "checkpoints", loop.keep_checkpoints)
+            }, loop.keep_checkpoints, (lane.eval_log, lane.train_log))
 
     if start == 0:
         do_eval(0)

@@ -42,13 +42,13 @@ from pglab.envs.vector import VECTORIZATION, one_hot_observations
 from pglab.io import atomic_write
 from pglab.progress import training_progress
 from pglab.runtime import pinned
-from pglab.training.checkpoint import (CheckpointError, load_pytree,
-                                       prune_checkpoints, save_pytree, write_checkpoint)
+from pglab.training.checkpoint import CheckpointError, load_pytree, save_pytree
 from pglab.training.evaluation import evaluate
 from pglab.training.offpolicy import (RunProtocol, RunSpec, TrainingDiverged, _index, _stack,
                                       _tensorboard_writers, key_codec, run_dirs,
                                       train_pending)
-from pglab.training.rundir import (EVAL_COLUMNS, ONPOLICY_TRAIN_COLUMNS, CSVLog, write_done)
+from pglab.training.rundir import (EVAL_COLUMNS, ONPOLICY_TRAIN_COLUMNS, CSVLog,
+                                   save_checkpoint, write_done)
 
 __all__ = ["OnPolicyLoopConfig", "train", "programs"]
 
@@ -330,11 +330,10 @@ def _train_group(spec: RunSpec, members: list[tuple[int, Path]], start: int, psp
         for i, lane in enumerate(lanes):
             host = {**lane.host_state(), "step": step, "wall_time": wall()}
             state_i = progs.typed(_index(states, i))
-            write_checkpoint(lane.run_dir / "checkpoints", step, {
+            save_checkpoint(lane.run_dir, step, {
                 "agent.npz": lambda p, s=state_i: save_pytree(s, p, {"step": step}),
                 "loop.json": lambda p, h=host: atomic_write(p, json.dumps(h)),
-            })
-            prune_checkpoints(lane.run_dir / "checkpoints", loop.keep_checkpoints)
+            }, loop.keep_checkpoints, (lane.eval_log, lane.train_log))
 
     if start == 0:
         do_eval(0)
