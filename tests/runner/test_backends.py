@@ -1,6 +1,12 @@
 """How the local backend batches a plan: grid points of one configuration and env share a
 vmapped batch up to --max-lanes lanes, and a failing batch falls back to its points."""
 
+import dataclasses
+import signal
+import subprocess
+import sys
+import time
+
 import pglab.training
 from pglab.runner import backends, expand, parse_sweep
 
@@ -63,3 +69,45 @@ def test_a_failing_batch_is_retried_point_by_point(tmp_path, monkeypatch):
     assert alone == list(task.specs)
     assert list(status.failed) == [0] and str(bad.out) in status.failed[0]
     assert "Pendulum" in task.label or "MountainCar" in task.label
+
+
+def test_a_run_another_process_trains_is_skipped_and_reported(tmp_path):
+    task = backends.tasks_of(plan(tmp_path), per_seed=True)[0]
+    task = dataclasses.replace(task, specs=tuple(dataclasses.replace(s, cpu=None)
+                                                 for s in task.specs))
+    run = task.run_dirs[0]
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import time; from pglab.training.lock import RunLock; "
+         f"RunLock({str(run)!r}).acquire(); print('held', flush=True); time.sleep(60)"],
+        stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        status = backends.SweepStatus([task])
+        backends._run_local([task], status)
+    finally:
+        holder.kill()
+        holder.wait()
+    assert status.failed[0].startswith(f"skipped: {run} is being trained by pid {holder.pid}")
+    assert [p.name for p in run.iterdir()] == ["lock"]   # nothing of it was touched
+
+
+def test_a_worker_watching_the_sweep_dies_with_it():
+    """The watchdog half of `_die_with` (the parent-death signal covers only a parent, and
+    only on Linux): a process watching another one kills itself once that one is gone."""
+    sweep = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    worker = subprocess.Popen(
+        [sys.executable, "-c", "import sys, time; from pglab.runner import backends; "
+         "backends._die_with(int(sys.argv[1]), parent=False); print('watching', flush=True); "
+         "time.sleep(60)", str(sweep.pid)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert worker.stdout.readline().strip() == "watching"
+        time.sleep(0.6)
+        assert worker.poll() is None
+        sweep.kill()
+        sweep.wait()
+        assert worker.wait(timeout=5) == -signal.SIGKILL
+    finally:
+        for p in (sweep, worker):
+            if p.poll() is None:
+                p.kill()
+                p.wait()

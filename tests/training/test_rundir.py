@@ -116,3 +116,29 @@ def test_a_torn_last_row_is_dropped_when_resuming(tmp_path):
     assert [r["step"] for r in log.rows()] == ["0", "100", "200"]
     log.append({"step": 300, "return_mean": -1.0})
     assert (tmp_path / "eval.csv").read_text().splitlines()[-1] == "300,-1.0,,,"
+
+
+def _hold_lock(run):
+    """A process holding the lock of ``run`` (as another trainer would)."""
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import time; from pglab.training.lock import RunLock; "
+         f"RunLock({str(run)!r}).acquire(); print('held', flush=True); time.sleep(60)"],
+        stdout=subprocess.PIPE, text=True)
+    assert holder.stdout.readline().strip() == "held"
+    return holder
+
+
+def test_pglab_train_on_a_run_being_trained_refuses_in_one_line(capsys, tmp_path):
+    from pglab.cli import main
+
+    run = tmp_path / "run"
+    holder = _hold_lock(run)
+    try:
+        code = main(["train", "--algo", "td3", "--env", "Pendulum-v1", "--steps", "200",
+                     "--quiet", "--cpu", "none", "--out", str(run)])
+    finally:
+        holder.kill()
+        holder.wait()
+    err = capsys.readouterr().err
+    assert code == 2 and f"is being trained by pid {holder.pid}" in " ".join(err.split())
+    assert "Traceback" not in err and [p.name for p in run.iterdir()] == ["lock"]

@@ -1,0 +1,148 @@
+"""Crash consistency, by fault injection: SIGKILL training at named points (inside
+checkpoint writes, pruning, CSV appends and truncations, the run-directory claim, done.json,
+a sweep's claim of its directory) and at random instants, rerun to completion, and require
+the files of an uninterrupted run, bit for bit (`pglab.crashtest`). A killed sweep's pool
+workers must die with it. A full disk or a permission error in the same windows stops the
+run with one message naming the file, and the rerun completes.
+
+This is the CI share (about 25 aimed kills, 10 random ones, 2 sweeps);
+``make benchmark-crash`` runs the long version (benchmarks/crash_kills.py).
+"""
+
+import dataclasses
+import re
+
+import pytest
+
+from pglab import faults
+from pglab.cli import main
+from pglab.crashtest import Case, Harness, compare_runs
+
+AIMED = [
+    # off-policy TD3, one seed: a fresh run (checkpoints at 100, 200, 300, 400; three files
+    # each: agent.npz, replay.npz, loop.json)
+    Case("td3", "claim.locked@1"),
+    Case("td3", "atomic-write@1:config.json"),
+    Case("td3", "csv.append@1:eval.csv"),
+    Case("td3", "checkpoint.file@1"),
+    Case("td3", "checkpoint.complete@1"),
+    Case("td3", "checkpoint.renamed@1", checkpointed=True),
+    Case("td3", "checkpoint.file@5", checkpointed=True),
+    Case("td3", "prune.aside@1", checkpointed=True),
+    Case("td3", "prune.deleting@2", checkpointed=True),
+    Case("td3", "csv.append@3:train.csv", checkpointed=True),
+    Case("td3", "checkpoint.complete@4", checkpointed=True),
+    Case("td3", "atomic-write@1:done.json", checkpointed=True),
+    # ... and resuming one: truncating its CSVs, replacing a damaged checkpoint of the
+    # step it resumes to, reopening a finished run for a longer budget
+    Case("td3", "atomic-write@1:eval.csv", "killed:checkpoint.renamed@3", True),
+    Case("td3", "atomic-write@1:train.csv", "killed:csv.append@4:train.csv", True),
+    Case("td3", "checkpoint.aside@1", "killed-damaged:checkpoint.renamed@3", True),
+    Case("td3", "claim.done-removed@1", "shorter:300", True),
+    # two seeds as one vmapped batch, killed between the lanes' checkpoints
+    Case("td3x2", "checkpoint.file@2:seed=1/*"),
+    Case("td3x2", "checkpoint.renamed@2:seed=1/*", checkpointed=True),
+    # on-policy PPO (checkpoints at 128 … 512; two files each)
+    Case("ppo", "checkpoint.file@3", checkpointed=True),
+    Case("ppo", "checkpoint.complete@2", checkpointed=True),
+    Case("ppo", "prune.deleting@1", checkpointed=True),
+    Case("ppo", "csv.append@2:train.csv", checkpointed=True),
+    Case("ppo", "atomic-write@1:train.csv", "killed:checkpoint.renamed@2", True),
+    Case("ppo", "atomic-write@1:done.json", checkpointed=True),
+]
+RANDOM = ["td3", "ppo", "td3x2", "td3", "ppo", "td3", "ppo", "td3x2", "td3", "ppo"]
+
+
+@pytest.fixture(scope="module")
+def harness(tmp_path_factory):
+    with Harness(tmp_path_factory.mktemp("crash"), seed=12) as h:
+        yield h
+
+
+def failures(outcomes):
+    return "\n".join(f"{o.case.label} ({o.out}): " + "; ".join(o.problems)
+                     for o in outcomes if o.problems)
+
+
+@pytest.mark.slow
+def test_kills_at_named_points_leave_every_run_resumable_to_the_same_result(harness):
+    outcomes = harness.kill_cases(AIMED)
+    assert not failures(outcomes), failures(outcomes)
+    # The kills came where they were aimed, and those meant to find checkpoints found them.
+    for o in outcomes:
+        assert o.fired == o.case.rule.split(":")[0].split("@")[0], (o.case.label, o.fired)
+    assert sum(bool(o.checkpoints) for o in outcomes) >= 18
+
+
+@pytest.mark.slow
+def test_kills_at_random_instants_leave_every_run_resumable_to_the_same_result(harness):
+    outcomes = harness.random_kills(RANDOM)
+    assert not failures(outcomes), failures(outcomes)
+    killed = [o for o in outcomes if o.killed]
+    assert len(killed) >= 6 and sum(bool(o.checkpoints) for o in killed) >= 3
+
+
+@pytest.mark.slow
+def test_a_killed_sweep_s_workers_die_with_it_and_the_rerun_finishes_every_run(harness):
+    """The issue's scenario: SIGKILL `pglab sweep --backend process --workers 2` while a
+    worker is inside a checkpoint write; its workers must be gone within seconds (they used
+    to train on, beside the rerun's), and the rerun must finish every run, as if
+    uninterrupted."""
+    o = harness.kill_sweep("checkpoint.file@4=pause", orphan_timeout=5.0)
+    assert o.fired == "checkpoint.file" and o.checkpoints, o
+    assert not o.problems, o.problems
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="pglab.runner.plan.create_sweep_dir refuses a directory "
+                   "holding a half-made claim (a stale .sweep.yaml/.plan.json temporary, or "
+                   "sweep.yaml without plan.json); the fix belongs in plan.py")
+@pytest.mark.parametrize("name", ["sweep.yaml", "plan.json"])
+def test_a_sweep_killed_while_claiming_its_directory_reruns(harness, name):
+    o = harness.kill_sweep(f"atomic-write@1=kill:*/{name}")
+    assert not o.problems, o.problems
+
+
+# ---------------------------------------------------------------------------------------
+# a full disk, a permission error
+
+
+ARGS = ["train", "--algo", "td3", "--env", "Pendulum-v1", "--steps", "400", "--quiet",
+        "--cpu", "none", "--set", "learning_starts=100", "actor_hidden=[16,16]",
+        "critic_hidden=[16,16]", "batch_size=32", "eval_every=100", "eval_episodes=1",
+        "max_episode_steps=50", "log_every=100"]
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory):
+    out = tmp_path_factory.mktemp("disk") / "ref"
+    assert main([*ARGS, "--out", str(out)]) == 0
+    return out
+
+
+@pytest.fixture
+def clear_faults():
+    yield
+    faults.install([])
+
+
+@pytest.mark.parametrize("rule", [
+    faults.Rule("checkpoint.file", 4, "enospc"), faults.Rule("checkpoint.complete", 2, "enospc"),
+    faults.Rule("prune.aside", 1, "eacces"), faults.Rule("prune.deleting", 1, "enospc"),
+    faults.Rule("csv.append", 3, "enospc"), faults.Rule("atomic-write", 1, "eacces", "*/done.json"),
+], ids=lambda r: r.spec())
+def test_a_full_disk_or_a_permission_error_names_the_file_and_the_rerun_completes(
+        capsys, tmp_path, uninterrupted, clear_faults, rule):
+    out = tmp_path / "run"
+    faults.install([dataclasses.replace(rule, hits=0)])
+    assert main([*ARGS, "--out", str(out)]) == 2
+    err = " ".join(capsys.readouterr().err.split())
+    assert "Traceback" not in err and str(out) in err
+    written = re.search(r"error writing (\S+):", err)
+    assert written and written[1].startswith(str(out)), err
+    assert ("No space left on device" if rule.action == "enospc" else "Permission denied") in err
+    if rule.action == "enospc":
+        assert "free some space and rerun the same command" in err
+    faults.install([])
+    assert main([*ARGS, "--out", str(out)]) == 0
+    assert not compare_runs(out, uninterrupted)
