@@ -28,3 +28,12 @@ def _configure_xla() -> None:
 
 
 _configure_xla()
+
+
+from pglab.api import (  # noqa: E402  (after the XLA configuration above)
+    ConfigError, Policy, Run, default_config, evaluate, list_algorithms, list_presets,
+    load_policy, train,
+)
+
+__all__ = ["ConfigError", "Policy", "Run", "default_config", "evaluate", "list_algorithms",
+           "list_presets", "load_policy", "train", "__version__"]

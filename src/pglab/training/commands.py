@@ -120,13 +120,15 @@ def resolve_configs(algo: str, preset: str | None, layers: list[tuple[str, dict]
     return agent, loop
 
 
-def build_spec(cfg: Train):
-    """Resolve CLI options, YAML and --set into a validated `RunSpec`."""
+def build_spec(cfg: Train, settings: dict | None = None):
+    """Resolve CLI options, YAML, ``settings`` (the Python API's ``config`` dict) and --set
+    into a validated `RunSpec`."""
     from pglab.training.offpolicy import RunSpec
 
     if cfg.resume:
-        return _resume_spec(cfg)
+        return resume_spec(cfg)
     file_settings = _load_yaml(cfg.config) if cfg.config else {}
+    file_settings.update(settings or {})
     top = {k: file_settings.pop(k) for k in _TOP if k in file_settings}
     algo = cfg.algo or top.get("algo")
     env = cfg.env or top.get("env")
@@ -143,7 +145,8 @@ def build_spec(cfg: Train):
     seeds = tuple(cfg.seeds) if cfg.seeds else (
         (cfg.seed,) if cfg.seed is not None else tuple(np.atleast_1d(top.get("seeds", top.get(
             "seed", 0))).tolist()))
-    agent, loop = resolve_configs(algo, preset, [("--config", file_settings),
+    agent, loop = resolve_configs(algo, preset, [("--config" if cfg.config else "config",
+                                                  file_settings),
                                                  ("--set", parse_assignments(cfg.set))])
     loop_changes = {k: v for k, v in (("steps", cfg.steps or top.get("steps")),
                                       ("eval_every", cfg.eval_every),
@@ -153,7 +156,7 @@ def build_spec(cfg: Train):
                    preset=preset, tensorboard=cfg.tensorboard, cpu=parse_cpu(cfg.cpu))
 
 
-def _resume_spec(cfg: Train):
+def resume_spec(cfg: Train):
     from pglab.agents import agent_config
     from pglab.training.offpolicy import RunSpec, default_loop_config
     from pglab.training.rundir import read_json
@@ -182,15 +185,13 @@ def _resume_spec(cfg: Train):
 def train(cfg: Train) -> int:
     from rich.console import Console
 
-    from pglab.training import train as run_training
-    from pglab.training.offpolicy import run_dirs
+    from pglab.api import run_spec
 
-    spec = build_spec(cfg)
     console = Console(stderr=True)
-    summaries = run_training(spec, quiet=cfg.quiet)
-    for d, s in zip(run_dirs(spec), summaries):
-        console.print(f"{d}: step {s['step']}, final eval return {s['final_return_mean']:.2f}",
-                      highlight=False)
+    for run in run_spec(build_spec(cfg), quiet=cfg.quiet):
+        s = run.summary or {}
+        console.print(f"{run.dir}: step {s.get('step')}, final eval return "
+                      f"{s.get('final_return_mean', float('nan')):.2f}", highlight=False)
     return 0
 
 
@@ -210,7 +211,7 @@ class Eval:
     """Print the result as JSON."""
 
 
-def _load_agent_state(progs: Any, ckpt: Path) -> Any:
+def load_agent_state(progs: Any, ckpt: Path) -> Any:
     """The checkpointed agent state of one seed, as a batch of one raw state."""
     import jax
 
@@ -222,122 +223,47 @@ def _load_agent_state(progs: Any, ckpt: Path) -> Any:
     return jax.tree_util.tree_map(lambda x: x[None], progs.raw(state))
 
 
-def _offpolicy_policy(spec: Any, ckpt: Path, render_mode: str | None):
-    import jax.numpy as jnp
-
-    from pglab.envs import (continuous_spec, freeze_obs_normalization, make_env,
-                            set_obs_normalization_state)
-    from pglab.training.offpolicy import _norm_from_json, programs
-    from pglab.training.rundir import read_json
-
-    env = make_env(spec.env_id, normalize_obs=spec.loop.normalize_obs,
-                   max_episode_steps=spec.loop.max_episode_steps, render_mode=render_mode)
-    env_spec = continuous_spec(env, spec.algo.upper())
-    progs = programs(spec.algo, spec.agent, env_spec.obs_dim, env_spec.act_dim)
-    states = _load_agent_state(progs, ckpt)
-    host = read_json(ckpt / "loop.json")
-    if host.get("obs_normalization"):
-        set_obs_normalization_state(env, _norm_from_json(host["obs_normalization"]))
-        freeze_obs_normalization(env, True)
-    low = env_spec.act_low.astype(np.float64)
-    half = (env_spec.act_high.astype(np.float64) - low) / 2
-
-    def policy(obs):
-        a = np.asarray(progs.act(states, jnp.asarray(obs[None], jnp.float32)))[0]
-        return (low + (a + 1.0) * half).astype(env.action_space.dtype)
-    return env, policy
-
-
-def _onpolicy_policy(spec: Any, ckpt: Path, render_mode: str | None):
-    import jax.numpy as jnp
-
-    from pglab.agents.onpolicy import ActionSpec
-    from pglab.data import ObsNormalizer
-    from gymnasium.wrappers import FlattenObservation
-
-    from pglab.envs import make_env, policy_spec
-    from pglab.envs.vector import one_hot_observations
-    from pglab.training.onpolicy import programs
-    from pglab.training.rundir import read_json
-
-    env = make_env(spec.env_id, max_episode_steps=spec.loop.max_episode_steps,
-                   render_mode=render_mode)
-    if one_hot_observations(env):
-        env = FlattenObservation(env)
-    pspec = policy_spec(env, spec.algo.upper())
-    progs = programs(spec.algo, spec.agent, pspec.obs_dim,
-                     ActionSpec(pspec.discrete, pspec.act_dim))
-    states = _load_agent_state(progs, ckpt)
-    norm = ObsNormalizer(pspec.obs_dim, spec.agent.obs_clip,
-                         spec.agent.on("obs_normalization"))
-    norm.load_state_dict(read_json(ckpt / "loop.json")["obs_norm"])
-
-    def policy(obs):
-        a = np.asarray(progs.act(states, jnp.asarray(norm(obs[None]))))[0]
-        if pspec.discrete:
-            return int(a)
-        return np.clip(a, pspec.act_low, pspec.act_high).astype(env.action_space.dtype)
-    return env, policy
-
-
 def evaluate_run(cfg: Eval) -> int:
-    from pglab.training.checkpoint import latest_checkpoint
+    from pglab.api import evaluate, load_policy
+    from pglab.envs import make_env
 
     if cfg.episodes < 1:
         raise ValueError(f"--episodes must be >= 1, got {cfg.episodes}")
-    spec = _resume_spec(Train(out=cfg.run_dir, resume=True))
-    if len(spec.seeds) != 1 or not (Path(cfg.run_dir) / "config.json").exists():
-        raise ValueError(f"{cfg.run_dir} holds several seeds; pass one of its seed=S "
-                         f"directories")
-    latest = latest_checkpoint(Path(cfg.run_dir) / "checkpoints")
-    if latest is None:
-        raise ValueError(f"{cfg.run_dir} has no complete checkpoint yet")
-    step, ckpt = latest
-    writer = None
+    policy = load_policy(cfg.run_dir)
+    spec = resume_spec(Train(out=cfg.run_dir, resume=True, cpu="none"))
     if cfg.video is not None:
         try:
             import imageio.v2 as imageio
         except ImportError:
             raise ValueError("--video needs the rendering extra: pip install 'pglab[video]' "
                              "(imageio with ffmpeg)") from None
-    from pglab.agents import ALGORITHMS
-    render_mode = "rgb_array" if cfg.video else None
-    if ALGORITHMS[spec.algo].family == "on-policy":
-        env, policy = _onpolicy_policy(spec, ckpt, render_mode)
-    else:
-        env, policy = _offpolicy_policy(spec, ckpt, render_mode)
+    env = make_env(spec.env_id, max_episode_steps=spec.loop.max_episode_steps,
+                   render_mode="rgb_array" if cfg.video else None)
     seed = spec.seeds[0] + spec.loop.eval_seed_offset if cfg.seed is None else cfg.seed
-    returns, lengths, frames = [], [], []
-    obs, _ = env.reset(seed=seed)
-    for ep in range(cfg.episodes):
-        total, length, done = 0.0, 0, False
-        while not done:
-            if cfg.video and ep == 0:
-                try:
-                    frames.append(env.render())
-                except Exception as e:  # noqa: BLE001 - any renderer failure is reported
-                    raise ValueError(f"rendering {spec.env_id} failed ({e}); MuJoCo needs an "
-                                     f"OpenGL backend: set MUJOCO_GL=egl or MUJOCO_GL=osmesa"
-                                     ) from None
-            obs, r, term, trunc, _ = env.step(policy(obs))
-            total += float(r)
-            length += 1
-            done = term or trunc
-        returns.append(total)
-        lengths.append(length)
-        obs, _ = env.reset()
+    frames: list | None = [] if cfg.video else None
+    try:
+        stats = evaluate(policy, env, cfg.episodes, seed=seed, frames=frames)
+    except Exception as e:  # noqa: BLE001 - a renderer failure is reported in one line
+        if cfg.video is None:
+            raise
+        raise ValueError(f"rendering {spec.env_id} failed ({e}); MuJoCo needs an OpenGL "
+                         f"backend: set MUJOCO_GL=egl or MUJOCO_GL=osmesa") from None
+    finally:
+        env.close()
     if cfg.video is not None:
         writer = imageio.get_writer(str(cfg.video), fps=env.metadata.get("render_fps", 30))
         for frame in frames:
             writer.append_data(frame)
         writer.close()
-    result = {"run_dir": str(cfg.run_dir), "checkpoint_step": step, "episodes": cfg.episodes,
-              "return_mean": float(np.mean(returns)), "return_std": float(np.std(returns)),
-              "episode_length_mean": float(np.mean(lengths)), "returns": returns}
+    result = {"run_dir": str(cfg.run_dir), "checkpoint_step": policy.step,
+              "episodes": cfg.episodes, "return_mean": stats["mean"],
+              "return_std": stats["std"],
+              "episode_length_mean": float(np.mean(stats["lengths"])),
+              "returns": stats["returns"]}
     if cfg.json:
         print(json.dumps(result, indent=2))
     else:
-        print(f"{cfg.run_dir} @ step {step}: return {result['return_mean']:.2f} ± "
+        print(f"{cfg.run_dir} @ step {policy.step}: return {result['return_mean']:.2f} ± "
               f"{result['return_std']:.2f} over {cfg.episodes} episodes "
               f"(mean length {result['episode_length_mean']:.1f})")
     return 0

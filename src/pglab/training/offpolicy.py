@@ -400,7 +400,7 @@ class Lane:
                 "recent_lengths": list(self.recent_lengths),
                 "warmup_rng": rng_state_to_json(self.rng), "noise": noise,
                 "env_state": env_state(self.env),
-                "obs_normalization": _norm_to_json(obs_normalization_state(self.env))}
+                "obs_normalization": norm_to_json(obs_normalization_state(self.env))}
 
     def load_host_state(self, d: dict, step: int) -> None:
         from pglab.envs.state import restore_env_state
@@ -412,7 +412,7 @@ class Lane:
             self.noise.load_state_dict({k: (np.asarray(v) if isinstance(v, list) else v)
                                         for k, v in d["noise"].items()})
         if d["obs_normalization"] is not None:
-            set_obs_normalization_state(self.env, _norm_from_json(d["obs_normalization"]))
+            set_obs_normalization_state(self.env, norm_from_json(d["obs_normalization"]))
         if d["env_state"] is not None:
             restore_env_state(self.env, d["env_state"])
             self.obs = np.asarray(d["obs"], dtype=self.env.observation_space.dtype)
@@ -426,14 +426,14 @@ class Lane:
             self.resumed_fresh_episode = True
 
 
-def _norm_to_json(state: dict | None) -> dict | None:
+def norm_to_json(state: dict | None) -> dict | None:
     if state is None:
         return None
     return {k: {"dtype": str(np.asarray(v).dtype), "value": np.asarray(v).tolist()}
             for k, v in state.items()}
 
 
-def _norm_from_json(d: dict) -> dict:
+def norm_from_json(d: dict) -> dict:
     return {k: np.asarray(v["value"], dtype=v["dtype"]) for k, v in d.items()}
 
 

@@ -1,0 +1,391 @@
+"""pglab's public Python API: train, load a trained policy, evaluate it.
+
+    import pglab
+
+    runs = pglab.train("td3", "Pendulum-v1", steps=5_000, seeds=[0, 1], out="runs/pendulum")
+    policy = pglab.load_policy(runs[0].dir)
+    action = policy(obs)                       # numpy in, numpy out, deterministic
+    stats = pglab.evaluate(policy, "Pendulum-v1", episodes=10, seed=100)
+
+`pglab train` and `pglab eval` are thin layers over these functions: the same options give
+the same run directories (README, "Python API").
+"""
+
+from __future__ import annotations
+
+import csv
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Iterable, Mapping, Sequence
+
+import numpy as np
+
+__all__ = ["ConfigError", "Run", "Policy", "train", "load_policy", "evaluate",
+           "list_algorithms", "list_presets", "default_config"]
+
+
+class ConfigError(ValueError):
+    """A configuration pglab cannot run: the message names the field and the allowed range."""
+
+
+def _typed(value: str) -> Any:
+    if value == "":
+        return None
+    try:
+        f = float(value)
+    except ValueError:
+        return value
+    return int(f) if f.is_integer() and "." not in value and "e" not in value.lower() else f
+
+
+def _read_csv(path: Path) -> list[dict[str, Any]]:
+    if not path.is_file():
+        return []
+    with open(path, newline="") as f:
+        return [{k: _typed(v) for k, v in row.items()} for row in csv.DictReader(f)
+                if None not in row.values()]
+
+
+@dataclass(frozen=True)
+class Run:
+    """One trained seed: a run directory (README, "Run directories") and views of its files."""
+
+    dir: Path
+    seed: int
+
+    @property
+    def config(self) -> dict:
+        """The resolved config (config.json) as a dict."""
+        from pglab.training.rundir import read_json
+
+        return read_json(self.dir / "config.json")
+
+    @property
+    def evaluations(self) -> list[dict[str, Any]]:
+        """eval.csv as a list of rows (numbers as int/float, empty cells as None)."""
+        return _read_csv(self.dir / "eval.csv")
+
+    @property
+    def train_log(self) -> list[dict[str, Any]]:
+        """train.csv as a list of rows, like `evaluations`."""
+        return _read_csv(self.dir / "train.csv")
+
+    @property
+    def summary(self) -> dict | None:
+        """done.json (None while the run is unfinished)."""
+        from pglab.training.rundir import read_json
+
+        p = self.dir / "done.json"
+        return read_json(p) if p.exists() else None
+
+
+def list_algorithms() -> list[str]:
+    """The names `train` accepts (``--algo``)."""
+    from pglab.agents import ALGORITHMS
+
+    return list(ALGORITHMS)
+
+
+def list_presets() -> dict[str, str]:
+    """The TD3-ALD paper's configurations: preset name → "algo: summary"."""
+    from pglab.agents import PRESETS
+
+    return {k: f"{p.algo}: {p.summary}" for k, p in PRESETS.items()}
+
+
+def default_config(algo: str, preset: str | None = None) -> dict[str, dict]:
+    """The defaults of ``algo`` (with ``preset`` applied): ``{"agent": {...}, "loop": {...}}``,
+    every field `train`'s ``config`` accepts."""
+    from pglab.agents import agent_config
+    from pglab.config import config_to_dict
+    from pglab.training.offpolicy import default_loop_config
+
+    try:
+        agent = agent_config(algo, preset)
+    except ValueError as e:
+        raise ConfigError(str(e)) from None
+    return {"agent": config_to_dict(agent), "loop": config_to_dict(default_loop_config(algo))}
+
+
+def build_run_spec(algo: str, env: str, *, out: str | Path, steps: int | None = None,
+                   seeds: Sequence[int] | None = None, preset: str | None = None,
+                   config: Mapping[str, Any] | str | Path | None = None,
+                   eval_every: int | None = None, eval_episodes: int | None = None,
+                   tensorboard: bool = False, cpu: str = "auto") -> Any:
+    """The validated `RunSpec` of `train`'s arguments (what `pglab train` builds)."""
+    from pglab.training.commands import Train, build_spec
+
+    path, settings = (Path(config), None) if isinstance(config, (str, Path)) else \
+        (None, dict(config or {}))
+    seeds = tuple(int(s) for s in seeds) if seeds is not None else ()
+    opts = Train(algo=algo, env=env, out=Path(out), steps=steps, seeds=seeds, preset=preset,
+                 config=path, eval_every=eval_every, eval_episodes=eval_episodes,
+                 tensorboard=tensorboard, cpu=cpu)
+    try:
+        return build_spec(opts, settings=settings)
+    except ValueError as e:
+        raise ConfigError(str(e)) from None
+
+
+def run_spec(spec: Any, *, quiet: bool = False,
+             callbacks: Iterable[Callable[[dict], bool | None]] = ()) -> list[Run]:
+    """Train a built `RunSpec` (resuming or skipping finished seeds) and return its runs."""
+    from pglab.training import train as run_training
+    from pglab.training.offpolicy import run_dirs
+
+    callbacks = tuple(callbacks)
+    if callbacks:
+        raise NotImplementedError("callbacks are not wired into the training loops yet")
+    run_training(spec, quiet=quiet)
+    return [Run(Path(d), int(s)) for d, s in zip(run_dirs(spec), spec.seeds)]
+
+
+def train(algo: str, env: str, *, out: str | Path, steps: int | None = None,
+          seeds: Sequence[int] | None = None, preset: str | None = None,
+          config: Mapping[str, Any] | str | Path | None = None,
+          eval_every: int | None = None, eval_episodes: int | None = None,
+          callbacks: Iterable[Callable[[dict], bool | None]] = (), quiet: bool = False,
+          tensorboard: bool = False, cpu: str = "auto") -> list[Run]:
+    """Train ``algo`` on ``env`` for each seed; what ``pglab train`` does with these options.
+
+    Args:
+        algo: one of `list_algorithms()`.
+        env: a gymnasium env id, e.g. ``"Hopper-v5"``.
+        out: the run directory; with several seeds each goes to ``out/seed=S/``.
+        steps: env steps per seed (default 1 000 000).
+        seeds: the seeds, trained together by one vmapped update (default ``[0]``).
+        preset: a TD3-ALD paper configuration (`list_presets()`).
+        config: agent and loop settings — a dict (flat keys, ``agent.x``/``loop.x`` keys or
+            ``agent:``/``loop:`` sub-mappings; `default_config` lists them) or the path of
+            a YAML file of the same (``--config``).
+        eval_every, eval_episodes: the evaluation protocol (default every 10 000 steps over
+            10 episodes).
+        callbacks: reserved (see README); must be empty for now.
+        quiet: no progress bar.
+        tensorboard: also write TensorBoard scalars.
+        cpu: CPU placement (``--cpu``: auto, one, none, N or N,M).
+
+    Returns:
+        One `Run` per seed, in seed order. A finished run is not retrained; an interrupted
+        one resumes from its newest checkpoint.
+
+    Raises:
+        ConfigError: an invalid setting; the message names the field and allowed range.
+    """
+    spec = build_run_spec(algo, env, out=out, steps=steps, seeds=seeds, preset=preset,
+                          config=config, eval_every=eval_every, eval_episodes=eval_episodes,
+                          tensorboard=tensorboard, cpu=cpu)
+    return run_spec(spec, quiet=quiet, callbacks=callbacks)
+
+
+# --------------------------------------------------------------------------- policies
+
+
+class Policy:
+    """A trained policy: the run's noiseless actor with its observation normalisation and
+    action rescaling, exactly as evaluation applies them.
+
+    ``policy(obs)`` takes one observation ``[o]`` or a batch ``[B, o]`` (numpy) and returns
+    the action(s) in the env's action space, one jitted call per batch.
+    """
+
+    def __init__(self, run_dir: Path, step: int, algo: str, env_id: str, discrete: bool,
+                 act: Callable[[np.ndarray], np.ndarray], preprocess, postprocess,
+                 one_hot: tuple[int, int] | None = None):
+        self.run_dir, self.step, self.algo, self.env_id = run_dir, step, algo, env_id
+        self.discrete = discrete
+        self._act, self._pre, self._post = act, preprocess, postprocess
+        # Discrete(n, start) observations are fed one-hot, as the on-policy loop does.
+        self._one_hot = one_hot
+
+    def __call__(self, obs: Any) -> np.ndarray:
+        if self._one_hot is not None:
+            x = np.asarray(obs, np.int64)
+            single = x.ndim == 0
+            n, start = self._one_hot
+            batch = np.eye(n)[np.atleast_1d(x) - start]
+        else:
+            x = np.asarray(obs, np.float64)
+            single = x.ndim == 1
+            batch = np.atleast_2d(x)
+        out = self._post(self._act(self._pre(batch)))
+        return out[0] if single else out
+
+    def predict(self, observation: Any, state: Any = None, episode_start: Any = None,
+                deterministic: bool = True) -> tuple[np.ndarray, None]:
+        """Stable-Baselines3's signature: ``(action, None)``. pglab policies are
+        feed-forward and deterministic here, so ``state`` and ``episode_start`` are unused
+        and ``deterministic=False`` is refused rather than silently ignored."""
+        del state, episode_start
+        if not deterministic:
+            raise ValueError("pglab policies act deterministically (the noiseless "
+                             "evaluation policy); call predict(obs, deterministic=True)")
+        return self(observation), None
+
+    def __repr__(self) -> str:
+        return f"Policy({self.algo} on {self.env_id}, {self.run_dir} @ step {self.step})"
+
+
+def _checkpoint(run_dir: Path, step: int | None) -> tuple[int, Path]:
+    from pglab.training.checkpoint import list_checkpoints
+
+    found = list_checkpoints(run_dir / "checkpoints")
+    if not found:
+        raise ValueError(f"{run_dir} has no complete checkpoint yet")
+    if step is None:
+        return found[-1]
+    for s, p in found:
+        if s == step:
+            return s, p
+    raise ValueError(f"{run_dir} has no checkpoint at step {step}; it has "
+                     f"{', '.join(str(s) for s, _ in found)}")
+
+
+def load_policy(run_dir: str | Path, step: int | None = None) -> Policy:
+    """The noiseless policy of a run directory's newest checkpoint (or the one at ``step``).
+
+    Raises:
+        ValueError: not a run directory (a multi-seed ``out`` names its ``seed=S`` dirs), no
+            checkpoint, or no checkpoint at ``step``.
+    """
+    import jax.numpy as jnp
+
+    from pglab.agents import ALGORITHMS
+    from pglab.training.commands import Train, load_agent_state, resume_spec
+    from pglab.training.rundir import read_json
+
+    run_dir = Path(run_dir)
+    if not (run_dir / "config.json").exists():
+        seeds = sorted(p.parent.name for p in run_dir.glob("seed=*/config.json"))
+        if seeds:
+            raise ValueError(f"{run_dir} holds several seeds ({', '.join(seeds)}); load one "
+                             f"of its seed=S directories")
+        raise ValueError(f"{run_dir} is not a pglab run directory (no config.json)")
+    spec = resume_spec(Train(out=run_dir, resume=True, cpu="none"))
+    step, ckpt = _checkpoint(run_dir, step)
+    host = read_json(ckpt / "loop.json")
+    if ALGORITHMS[spec.algo].family == "on-policy":
+        return _onpolicy(spec, run_dir, step, ckpt, host)
+    from pglab.envs import continuous_spec, make_env
+    from pglab.training.offpolicy import norm_from_json, programs
+
+    env = make_env(spec.env_id, max_episode_steps=spec.loop.max_episode_steps)
+    env_spec = continuous_spec(env, spec.algo.upper())
+    dtype = env.action_space.dtype
+    env.close()
+    progs = programs(spec.algo, spec.agent, env_spec.obs_dim, env_spec.act_dim)
+    states = load_agent_state(progs, ckpt)
+    norm = norm_from_json(host["obs_normalization"]) if host.get("obs_normalization") \
+        else None
+    low = env_spec.act_low.astype(np.float64)
+    half = (env_spec.act_high.astype(np.float64) - low) / 2
+
+    def pre(obs: np.ndarray) -> np.ndarray:
+        if norm is not None:
+            # gymnasium's NormalizeObservation, frozen, as the evaluation envs use it.
+            obs = (obs - norm["mean"]) / np.sqrt(norm["var"] + 1e-8)
+        return obs.astype(np.float32)
+
+    def act(obs: np.ndarray) -> np.ndarray:
+        return np.asarray(progs.act(states, jnp.asarray(obs[None])))[0]
+
+    def post(a: np.ndarray) -> np.ndarray:
+        return (low + (a.astype(np.float64) + 1.0) * half).astype(dtype)
+
+    return Policy(run_dir, step, spec.algo, spec.env_id, False, act, pre, post)
+
+
+def _onpolicy(spec: Any, run_dir: Path, step: int, ckpt: Path, host: dict) -> Policy:
+    import jax.numpy as jnp
+    from gymnasium.wrappers import FlattenObservation
+
+    from pglab.agents.onpolicy import ActionSpec
+    from pglab.data import ObsNormalizer
+    from pglab.envs import make_env, policy_spec
+    from pglab.envs.vector import one_hot_observations
+    from pglab.training.commands import load_agent_state
+    from pglab.training.onpolicy import programs
+
+    env = make_env(spec.env_id, max_episode_steps=spec.loop.max_episode_steps)
+    one_hot = None
+    if one_hot_observations(env):
+        one_hot = (int(env.observation_space.n), int(env.observation_space.start))
+        env = FlattenObservation(env)
+    pspec = policy_spec(env, spec.algo.upper())
+    dtype = env.action_space.dtype
+    env.close()
+    progs = programs(spec.algo, spec.agent, pspec.obs_dim,
+                     ActionSpec(pspec.discrete, pspec.act_dim))
+    states = load_agent_state(progs, ckpt)
+    norm = ObsNormalizer(pspec.obs_dim, spec.agent.obs_clip,
+                         spec.agent.on("obs_normalization"))
+    norm.load_state_dict(host["obs_norm"])
+
+    def pre(obs: np.ndarray) -> np.ndarray:
+        return np.asarray(norm(obs.astype(np.float32)), np.float32)
+
+    def act(obs: np.ndarray) -> np.ndarray:
+        return np.asarray(progs.act(states, jnp.asarray(obs[None])))[0]
+
+    def post(a: np.ndarray) -> np.ndarray:
+        if pspec.discrete:
+            return a.astype(np.int64)
+        return np.clip(a, pspec.act_low, pspec.act_high).astype(dtype)
+
+    return Policy(run_dir, step, spec.algo, spec.env_id, pspec.discrete, act, pre, post,
+                  one_hot)
+
+
+def evaluate(policy: Policy | Callable[[np.ndarray], Any], env: str | Any, episodes: int = 10,
+             seed: int | None = None, frames: list | None = None) -> dict[str, Any]:
+    """Run ``episodes`` episodes of ``policy`` and return their statistics.
+
+    Args:
+        policy: a `Policy` (or any callable obs → action).
+        env: a gymnasium env id (made as pglab's evaluation envs are) or an env instance.
+        episodes: ≥ 1.
+        seed: seed of the first episode's reset (later episodes continue its generator);
+            None: unseeded.
+        frames: if a list, the first episode's ``env.render()`` frames are appended to it
+            (the env must have a render mode).
+
+    Returns:
+        ``{"mean", "std", "lengths", "returns", "episodes"}`` (``std`` over episodes, ddof 0).
+    """
+    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
+        raise ValueError(f"episodes must be an integer >= 1, got {episodes!r}")
+    owned = isinstance(env, str)
+    if owned:
+        from pglab.envs import make_env
+
+        max_steps = None
+        if isinstance(policy, Policy):
+            from pglab.training.rundir import read_json
+
+            max_steps = read_json(policy.run_dir / "config.json")["loop"].get(
+                "max_episode_steps")
+        env = make_env(env, max_episode_steps=max_steps)
+    returns, lengths = [], []
+    try:
+        obs, _ = env.reset(seed=seed)
+        for ep in range(episodes):
+            total, length, done = 0.0, 0, False
+            while not done:
+                if frames is not None and ep == 0:
+                    frames.append(env.render())
+                action = policy(obs)
+                if isinstance(policy, Policy) and policy.discrete:
+                    action = int(action)
+                obs, r, term, trunc, _ = env.step(action)
+                total += float(r)
+                length += 1
+                done = bool(term or trunc)
+            returns.append(total)
+            lengths.append(length)
+            obs, _ = env.reset()
+    finally:
+        if owned:
+            env.close()
+    return {"mean": float(np.mean(returns)), "std": float(np.std(returns)),
+            "lengths": lengths, "returns": returns, "episodes": episodes}
+
