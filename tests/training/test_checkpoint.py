@@ -129,3 +129,19 @@ def test_lanes_one_checkpoint_apart_resume_together(tmp_path, capsys):
     (b / "step_000000200" / "agent.npz").unlink()             # b's newest is damaged
     assert resume_steps([a, b]) == [100, 100]
     assert capsys.readouterr().err.count("warning") == 1
+
+
+def test_a_resume_tidies_what_a_kill_before_the_prune_left(tmp_path):
+    from pglab.training.checkpoint import tidy_checkpoints
+
+    for step in (100, 200, 300):
+        write_checkpoint(tmp_path, step, files(step))
+    (tmp_path / ".step_000000050.ab12cd34.deleting").mkdir()
+    tidy_checkpoints(tmp_path, 300, keep=2)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["step_000000200", "step_000000300"]
+    # Resuming from an older one (the newest did not verify): nothing visible is removed.
+    write_checkpoint(tmp_path, 400, files(400))
+    (tmp_path / ".step_000000050.ab12cd34.deleting").mkdir()
+    tidy_checkpoints(tmp_path, 200, keep=2)
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        "step_000000200", "step_000000300", "step_000000400"]

@@ -5,7 +5,7 @@ the files of an uninterrupted run, bit for bit (`pglab.crashtest`). A killed swe
 workers must die with it. A full disk or a permission error in the same windows stops the
 run with one message naming the file, and the rerun completes.
 
-This is the CI share (about 25 aimed kills, 10 random ones, 2 sweeps);
+This is the CI share (27 aimed kills, 10 random ones, 3 sweeps);
 ``make benchmark-crash`` runs the long version (benchmarks/crash_kills.py).
 """
 
@@ -32,6 +32,8 @@ AIMED = [
     Case("td3", "prune.deleting@2", checkpointed=True),
     Case("td3", "csv.append@3:train.csv", checkpointed=True),
     Case("td3", "checkpoint.complete@4", checkpointed=True),
+    Case("td3", "checkpoint.renamed@4", checkpointed=True),     # the last one, before its prune
+    Case("td3", "prune.aside@2", checkpointed=True),
     Case("td3", "atomic-write@1:done.json", checkpointed=True),
     # ... and resuming one: truncating its CSVs, replacing a damaged checkpoint of the
     # step it resumes to, reopening a finished run for a longer budget
@@ -46,6 +48,7 @@ AIMED = [
     Case("ppo", "checkpoint.file@3", checkpointed=True),
     Case("ppo", "checkpoint.complete@2", checkpointed=True),
     Case("ppo", "prune.deleting@1", checkpointed=True),
+    Case("ppo", "prune.deleting@4", checkpointed=True),
     Case("ppo", "csv.append@2:train.csv", checkpointed=True),
     Case("ppo", "atomic-write@1:train.csv", "killed:checkpoint.renamed@2", True),
     Case("ppo", "atomic-write@1:done.json", checkpointed=True),

@@ -38,7 +38,7 @@ from pglab.io import atomic_write, fsync_dir
 
 __all__ = ["save_pytree", "load_pytree", "pytree_fingerprint", "CheckpointError",
            "write_checkpoint", "list_checkpoints", "latest_checkpoint", "prune_checkpoints",
-           "verify_checkpoint", "resume_steps", "MARKER"]
+           "verify_checkpoint", "resume_steps", "tidy_checkpoints", "MARKER"]
 
 _FORMAT = "pglab-pytree-1"
 _MANIFEST = "pglab-checkpoint-1"
@@ -183,6 +183,19 @@ def prune_checkpoints(root: str | os.PathLike, keep: int = 2) -> None:
         _remove(hidden)
     for p in sorted(root.glob(".step_*")):
         _remove(p)
+
+
+def tidy_checkpoints(root: str | os.PathLike, start: int, keep: int) -> None:
+    """After a resume picked the checkpoint at ``start``: remove hidden leftovers of a killed
+    process and, where ``start`` is among the newest ``keep``, prune to those. A run killed
+    between its last checkpoint and that checkpoint's prune has nothing left to train, so
+    nothing else would bring it back to what an uninterrupted run keeps."""
+    root = Path(root)
+    if start in [s for s, _ in list_checkpoints(root)][-keep:]:
+        prune_checkpoints(root, keep)
+    else:   # the newest ones did not verify (or there were none): keep them for a look
+        for p in sorted(root.glob(".step_*")):
+            _remove(p)
 
 
 def verify_checkpoint(path: str | os.PathLike) -> None:

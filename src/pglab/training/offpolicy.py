@@ -42,7 +42,8 @@ from pglab.io import atomic_write
 from pglab.progress import training_progress
 from pglab.runtime import TrainingCPUs, training_cpus
 from pglab.training.evaluation import evaluate
-from pglab.training.checkpoint import CheckpointError, load_pytree, resume_steps, save_pytree
+from pglab.training.checkpoint import (CheckpointError, load_pytree, resume_steps,
+                                       save_pytree, tidy_checkpoints)
 from pglab.training.lock import RunLocked
 from pglab.training.update_thread import Pending, update_calls
 from pglab.training.rundir import (EVAL_COLUMNS, TRAIN_COLUMNS, CSVLog, claim_run_dir,
@@ -548,8 +549,10 @@ def train_pending(entries: Sequence[tuple[Any, list[Path]]],
                     continue
                 pending.append((spec, seed, d))
                 owner[d] = e
-        for member, start in zip(pending, resume_steps([d / "checkpoints"
-                                                        for _, _, d in pending])):
+        starts = resume_steps([d / "checkpoints" for _, _, d in pending])
+        for member, start in zip(pending, starts):
+            run_spec, _, d = member
+            tidy_checkpoints(d / "checkpoints", start, run_spec.loop.keep_checkpoints)
             groups[start].append(member)
         for start in sorted(groups):
             members = groups[start]
