@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test benchmark bench-peers benchmark-offpolicy benchmark-onpolicy benchmark-sweeps clean
+.PHONY: demo test benchmark bench-peers benchmark-offpolicy benchmark-onpolicy benchmark-sweeps benchmark-crash clean
 
 $(BIN)/python:
 	$(shell command -v $(PYTHON) >/dev/null 2>&1 && echo $(PYTHON) || echo python3) -m venv $(VENV)
@@ -38,6 +38,10 @@ bench-peers: $(BENCH)/.installed
 # Sweep backends side by side on a slice of the TD3-ALD study (no peer needed).
 benchmark-sweeps: $(STAMP)
 	$(BIN)/python benchmarks/sweep_speed.py --repeats 2
+
+# The long crash-consistency harness: 200+ SIGKILLs at named points and random instants.
+benchmark-crash: $(STAMP)
+	$(BIN)/python benchmarks/crash_kills.py
 
 benchmark-offpolicy: $(STAMP) $(BENCH)/.installed
 	$(BIN)/python benchmarks/offpolicy_speed.py --torch-threads 0,1
