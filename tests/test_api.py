@@ -111,3 +111,55 @@ def test_discovery_and_config_errors(tmp_path):
         pglab.default_config("nope")
     assert not (tmp_path / "x").exists()
     assert issubclass(pglab.ConfigError, ValueError)
+
+
+def test_callbacks_see_every_row_and_stop_one_seed_cleanly(tmp_path):
+    settings = {"learning_starts": 100, "actor_hidden": [16, 16], "critic_hidden": [16, 16],
+                "batch_size": 32, "max_episode_steps": 60, "log_every": 50}
+    opts = dict(steps=300, seeds=[0, 1], eval_every=100, eval_episodes=1, quiet=True,
+                config=settings)
+    events = []
+
+    def record(event):
+        events.append(event)
+
+    def stop_seed_1(event):
+        return event["run"].seed == 1 and event["kind"] == "eval" and event["step"] >= 100
+
+    runs = pglab.train("td3", "Pendulum-v1", out=tmp_path / "cb",
+                       callbacks=[record, stop_seed_1], **opts)
+    ref = pglab.train("td3", "Pendulum-v1", out=tmp_path / "ref", **opts)
+    # Every row written is an event, with the row as written; nothing after the stop.
+    for run in runs:
+        mine = [e for e in events if e["run"].seed == run.seed]
+        assert [e["row"]["step"] for e in mine if e["kind"] == "eval"] == \
+            [r["step"] for r in run.evaluations]
+        assert [e["row"]["step"] for e in mine if e["kind"] == "log"] == \
+            [r["step"] for r in run.train_log]
+    assert [r["step"] for r in runs[1].evaluations] == [0, 100]
+    assert runs[1].train_log[-1]["step"] == 100
+    s1 = runs[1].summary
+    assert s1["stopped_early"] is True and s1["step"] == 100
+    assert [p.name for p in sorted((runs[1].dir / "checkpoints").glob("step_*"))] == \
+        ["step_000000100"]
+    # The other seed trains on, exactly as without callbacks.
+    assert runs[0].summary["stopped_early"] is False and runs[0].summary["step"] == 300
+    assert _strip(runs[0].evaluations) == _strip(ref[0].evaluations)
+    assert _strip(runs[1].evaluations) == _strip(ref[1].evaluations[:2])
+    # A rerun leaves the stopped run alone.
+    before = (runs[1].dir / "eval.csv").read_text()
+    pglab.train("td3", "Pendulum-v1", out=tmp_path / "cb", **opts)
+    assert (runs[1].dir / "eval.csv").read_text() == before
+    assert pglab.load_policy(runs[1].dir).step == 100
+
+
+def test_a_callback_stopping_every_seed_ends_the_on_policy_loop(tmp_path):
+    runs = pglab.train("ppo", "CartPole-v1", out=tmp_path / "ppo", steps=512, eval_every=128,
+                       eval_episodes=1, quiet=True, seeds=[0],
+                       config={"n_steps": 64, "n_envs": 2, "minibatch_size": 64,
+                               "policy_hidden": [16], "value_hidden": [16]},
+                       callbacks=[lambda e: e["kind"] == "log" and e["step"] >= 256])
+    s = runs[0].summary
+    assert s["stopped_early"] and s["step"] == 256 and s["iterations"] == 2
+    assert [r["step"] for r in runs[0].evaluations] == [0, 128, 256]
+    assert [r["step"] for r in runs[0].train_log] == [128, 256]

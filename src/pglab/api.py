@@ -13,12 +13,13 @@ the same run directories (README, "Python API").
 
 from __future__ import annotations
 
-import csv
-from dataclasses import dataclass
+import dataclasses
 from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping, Sequence
 
 import numpy as np
+
+from pglab.training.run import Run
 
 __all__ = ["ConfigError", "Run", "Policy", "train", "load_policy", "evaluate",
            "list_algorithms", "list_presets", "default_config"]
@@ -26,57 +27,6 @@ __all__ = ["ConfigError", "Run", "Policy", "train", "load_policy", "evaluate",
 
 class ConfigError(ValueError):
     """A configuration pglab cannot run: the message names the field and the allowed range."""
-
-
-def _typed(value: str) -> Any:
-    if value == "":
-        return None
-    try:
-        f = float(value)
-    except ValueError:
-        return value
-    return int(f) if f.is_integer() and "." not in value and "e" not in value.lower() else f
-
-
-def _read_csv(path: Path) -> list[dict[str, Any]]:
-    if not path.is_file():
-        return []
-    with open(path, newline="") as f:
-        return [{k: _typed(v) for k, v in row.items()} for row in csv.DictReader(f)
-                if None not in row.values()]
-
-
-@dataclass(frozen=True)
-class Run:
-    """One trained seed: a run directory (README, "Run directories") and views of its files."""
-
-    dir: Path
-    seed: int
-
-    @property
-    def config(self) -> dict:
-        """The resolved config (config.json) as a dict."""
-        from pglab.training.rundir import read_json
-
-        return read_json(self.dir / "config.json")
-
-    @property
-    def evaluations(self) -> list[dict[str, Any]]:
-        """eval.csv as a list of rows (numbers as int/float, empty cells as None)."""
-        return _read_csv(self.dir / "eval.csv")
-
-    @property
-    def train_log(self) -> list[dict[str, Any]]:
-        """train.csv as a list of rows, like `evaluations`."""
-        return _read_csv(self.dir / "train.csv")
-
-    @property
-    def summary(self) -> dict | None:
-        """done.json (None while the run is unfinished)."""
-        from pglab.training.rundir import read_json
-
-        p = self.dir / "done.json"
-        return read_json(p) if p.exists() else None
 
 
 def list_algorithms() -> list[str]:
@@ -135,7 +85,7 @@ def run_spec(spec: Any, *, quiet: bool = False,
 
     callbacks = tuple(callbacks)
     if callbacks:
-        raise NotImplementedError("callbacks are not wired into the training loops yet")
+        spec = dataclasses.replace(spec, callbacks=callbacks)
     run_training(spec, quiet=quiet)
     return [Run(Path(d), int(s)) for d, s in zip(run_dirs(spec), spec.seeds)]
 
@@ -160,7 +110,10 @@ def train(algo: str, env: str, *, out: str | Path, steps: int | None = None,
             a YAML file of the same (``--config``).
         eval_every, eval_episodes: the evaluation protocol (default every 10 000 steps over
             10 episodes).
-        callbacks: reserved (see README); must be empty for now.
+        callbacks: callables ``f(event) -> bool | None`` told of each evaluation and log
+            row: ``event = {"kind": "eval" | "log", "step", "row", "run"}``; returning True
+            stops that seed's run cleanly (checkpoint, and ``done.json`` with
+            ``stopped_early: true``, which a rerun leaves alone).
         quiet: no progress bar.
         tensorboard: also write TensorBoard scalars.
         cpu: CPU placement (``--cpu``: auto, one, none, N or N,M).

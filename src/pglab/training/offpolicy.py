@@ -45,6 +45,7 @@ from pglab.training.evaluation import evaluate
 from pglab.training.checkpoint import (CheckpointError, load_pytree, resume_steps,
                                        save_pytree, tidy_checkpoints)
 from pglab.training.lock import RunLocked
+from pglab.training.callbacks import Stops, run_summary
 from pglab.training.update_thread import Pending, update_calls
 from pglab.training.rundir import (EVAL_COLUMNS, TRAIN_COLUMNS, CSVLog, claim_run_dir,
                                    read_json, save_checkpoint, versions, write_done)
@@ -147,6 +148,9 @@ class RunSpec:
     """CPUs while training (see `pglab.runtime.training_cpus`): "auto" (the least busy CPU,
     plus an idle second one for the envs when the agent has critic-only updates), "one",
     "none"/None, a CPU index, or an (update, host) pair."""
+    callbacks: tuple = ()
+    """Callables told of each evaluation and log row (`pglab.training.callbacks`); True
+    from one stops that seed's run cleanly. Not part of the run's identity."""
 
     def __post_init__(self):
         if self.algo not in ALGORITHMS:
@@ -570,6 +574,7 @@ def _train_group(members: list[Member], start: int, env_spec, quiet: bool,
     progs = programs(spec.algo, spec.agent, env_spec.obs_dim, env_spec.act_dim)
     agent = progs.agent
     lanes = [Lane(s, seed, d, agent) for s, seed, d in members]
+    stops = Stops([s.callbacks for s, _, _ in members], [(d, seed) for _, seed, d in members])
     states = progs.init_states([lane.seed for lane in lanes], [s.agent for s, _, _ in members])
     update_count, elapsed0 = 0, 0.0
     pending_action = None
@@ -616,11 +621,14 @@ def _train_group(members: list[Member], start: int, env_spec, quiet: bool,
 
     def do_eval(step: int) -> None:
         results = evaluate(progs.act, states, lanes, loop.eval_episodes, loop.eval_seed_offset)
-        for lane, (mean, std, length) in zip(lanes, results):
-            lane.eval_log.append({"step": step, "return_mean": mean, "return_std": std,
-                                  "episode_length_mean": length, "wall_time": wall()})
-        for w, (mean, _, length) in zip(writers, results):
-            if w is not None:
+        for i, (lane, (mean, std, length)) in enumerate(zip(lanes, results)):
+            if stops.live(i, step):
+                row = {"step": step, "return_mean": mean, "return_std": std,
+                       "episode_length_mean": length, "wall_time": wall()}
+                lane.eval_log.append(row)
+                stops.emit(i, "eval", step, row)
+        for i, (w, (mean, _, length)) in enumerate(zip(writers, results)):
+            if w is not None and stops.live(i, step):
                 w.add_scalar("eval/return_mean", mean, step)
                 w.add_scalar("eval/episode_length_mean", length, step)
                 w.flush()
@@ -646,17 +654,22 @@ def _train_group(members: list[Member], start: int, env_spec, quiet: bool,
             for k, v in host.items():
                 if k in TRAIN_COLUMNS:
                     row[k] = float(v[i])
+            if not stops.live(i, step):
+                continue
             lane.train_log.append(row)
+            stops.emit(i, "log", step, row)
             if writers[i] is not None:
                 for k, v in row.items():
                     if k != "step" and v is not None:
                         writers[i].add_scalar(f"train/{k}", v, step)
-    def do_checkpoint(step: int) -> None:
+    def do_checkpoint(step: int, only: Sequence[int] | None = None) -> None:
         # Never persist a diverged state: a resume would only diverge again.
         _check_finite({k: np.asarray(v) for k, v in jax.device_get(last_metrics).items()},
                       step, lanes)
         pend = pending_action
         for i, lane in enumerate(lanes):
+            if not stops.live(i, step) or (only is not None and i not in only):
+                continue
             host = {**lane.host_state(), "step": step, "update_count": update_count,
                     "wall_time": wall(),
                     "pending_action": None if pend is None else pend[i].tolist()}
@@ -748,16 +761,22 @@ def _train_group(members: list[Member], start: int, env_spec, quiet: bool,
                 do_eval(n)
             if checkpoint_now or n == loop.steps:
                 do_checkpoint(n)
+            newly = stops.newly_stopped()
+            if newly and not (checkpoint_now or n == loop.steps):
+                do_checkpoint(n, newly)
+            for i in newly:
+                write_done(lanes[i].run_dir, run_summary(
+                    lanes[i], n, wall(), stopped_early=True, update_count=update_count))
             progress(n, eval=last_eval[0])
+            if stops.all_stopped():
+                break
     summaries = []
-    for lane in lanes:
-        rows = lane.eval_log.rows()
-        final = rows[-1] if rows else {}
-        summary = {"seed": lane.seed, "step": loop.steps, "update_count": update_count,
-                   "final_return_mean": float(final.get("return_mean", math.nan)),
-                   "evaluations": len(rows), "wall_time": wall(),
-                   "finished": datetime.now(timezone.utc).isoformat(timespec="seconds")}
-        write_done(lane.run_dir, summary)
+    for i, lane in enumerate(lanes):
+        if stops.stopped[i] is not None:
+            summary = read_json(lane.run_dir / "done.json")
+        else:
+            summary = run_summary(lane, loop.steps, wall(), update_count=update_count)
+            write_done(lane.run_dir, summary)
         if writers[lanes.index(lane)] is not None:
             writers[lanes.index(lane)].close()
         lane.env.close()

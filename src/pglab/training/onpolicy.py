@@ -47,7 +47,8 @@ from pglab.training.evaluation import evaluate
 from pglab.training.offpolicy import (RunProtocol, RunSpec, TrainingDiverged, _index, _stack,
                                       _tensorboard_writers, key_codec, run_dirs,
                                       train_pending)
-from pglab.training.rundir import (EVAL_COLUMNS, ONPOLICY_TRAIN_COLUMNS, CSVLog,
+from pglab.training.callbacks import Stops, run_summary
+from pglab.training.rundir import (EVAL_COLUMNS, ONPOLICY_TRAIN_COLUMNS, CSVLog, read_json,
                                    save_checkpoint, write_done)
 
 __all__ = ["OnPolicyLoopConfig", "train", "programs"]
@@ -280,6 +281,7 @@ def _train_group(spec: RunSpec, members: list[tuple[int, Path]], start: int, psp
     action = ActionSpec(pspec.discrete, pspec.act_dim)
     progs = programs(spec.algo, cfg, pspec.obs_dim, action)
     lanes = [Lane(spec, seed, d, pspec, one_hot) for seed, d in members]
+    stops = Stops([spec.callbacks] * len(lanes), [(d, seed) for seed, d in members])
     states = progs.init_states([lane.seed for lane in lanes])
     elapsed0 = 0.0
     batch = cfg.batch_size
@@ -317,17 +319,23 @@ def _train_group(spec: RunSpec, members: list[tuple[int, Path]], start: int, psp
 
     def do_eval(step: int) -> None:
         results = evaluate(progs.act, states, lanes, loop.eval_episodes, loop.eval_seed_offset)
-        for lane, w, (mean, std, length) in zip(lanes, writers, results):
-            lane.eval_log.append({"step": step, "return_mean": mean, "return_std": std,
-                                  "episode_length_mean": length, "wall_time": wall()})
+        for i, (lane, w, (mean, std, length)) in enumerate(zip(lanes, writers, results)):
+            if not stops.live(i, step):
+                continue
+            row = {"step": step, "return_mean": mean, "return_std": std,
+                   "episode_length_mean": length, "wall_time": wall()}
+            lane.eval_log.append(row)
+            stops.emit(i, "eval", step, row)
             if w is not None:
                 w.add_scalar("eval/return_mean", mean, step)
                 w.add_scalar("eval/episode_length_mean", length, step)
                 w.flush()
         last_eval[0] = f"{np.mean([r[0] for r in results]):.1f}"
 
-    def do_checkpoint(step: int) -> None:
+    def do_checkpoint(step: int, only: Sequence[int] | None = None) -> None:
         for i, lane in enumerate(lanes):
+            if not stops.live(i, step) or (only is not None and i not in only):
+                continue
             host = {**lane.host_state(), "step": step, "wall_time": wall()}
             state_i = progs.typed(_index(states, i))
             save_checkpoint(lane.run_dir, step, {
@@ -373,7 +381,10 @@ def _train_group(spec: RunSpec, members: list[tuple[int, Path]], start: int, psp
                        "steps_per_second": rate, "wall_time": wall()}
                 row.update({k: float(v[i]) for k, v in host.items()
                             if k in ONPOLICY_TRAIN_COLUMNS})
+                if not stops.live(i, step):
+                    continue
                 lane.train_log.append(row)
+                stops.emit(i, "log", step, row)
                 if writers[i] is not None:
                     for k, v in row.items():
                         if k != "step" and v is not None:
@@ -382,18 +393,26 @@ def _train_group(spec: RunSpec, members: list[tuple[int, Path]], start: int, psp
             final = it == n_iterations - 1
             if final or step // loop.eval_every > prev // loop.eval_every:
                 do_eval(step)
-            if final or step // loop.checkpoint_interval > prev // loop.checkpoint_interval:
+            checkpointed = final or \
+                step // loop.checkpoint_interval > prev // loop.checkpoint_interval
+            if checkpointed:
                 do_checkpoint(step)
+            newly = stops.newly_stopped()
+            if newly and not checkpointed:
+                do_checkpoint(step, newly)
+            for i in newly:
+                write_done(lanes[i].run_dir, run_summary(lanes[i], step, wall(),
+                                                         stopped_early=True, iterations=it + 1))
             progress(step, eval=last_eval[0])
+            if stops.all_stopped():
+                break
     summaries = []
     for i, lane in enumerate(lanes):
-        rows = lane.eval_log.rows()
-        last = rows[-1] if rows else {}
-        summary = {"seed": lane.seed, "step": total, "iterations": n_iterations,
-                   "final_return_mean": float(last.get("return_mean", math.nan)),
-                   "evaluations": len(rows), "wall_time": wall(),
-                   "finished": datetime.now(timezone.utc).isoformat(timespec="seconds")}
-        write_done(lane.run_dir, summary)
+        if stops.stopped[i] is not None:
+            summary = read_json(lane.run_dir / "done.json")
+        else:
+            summary = run_summary(lane, total, wall(), iterations=n_iterations)
+            write_done(lane.run_dir, summary)
         if writers[i] is not None:
             writers[i].close()
         lane.close()

@@ -175,7 +175,12 @@ def _refusal(run_dir: Path, config: dict) -> str | None:
 
 def _finished(run_dir: Path, config: dict) -> bool:
     done = run_dir / "done.json"
-    return done.exists() and int(read_json(done).get("step", -1)) >= int(config["steps"])
+    if not done.exists():
+        return False
+    summary = read_json(done)
+    # A run a callback stopped early stays finished, whatever the budget asked now.
+    return bool(summary.get("stopped_early")) or int(summary.get("step", -1)) >= int(
+        config["steps"])
 
 
 def prepare_run_dir(run_dir: str | os.PathLike, config: dict) -> str:
