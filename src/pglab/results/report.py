@@ -426,8 +426,11 @@ def _plot_sensitivity(panels: dict[tuple[str, str], list[dict]], keys: list[str]
     return save_figure(fig, path)
 
 
-def _plot_intervals(rows: list[dict], title: str, path: Path) -> Path:
-    """Horizontal bars from CI low to CI high per configuration, the point as a tick."""
+def _plot_intervals(rows: list[dict], title: str, path: Path, point: str = "iqm",
+                    labels: Sequence[str] | None = None,
+                    xlabel: str = "IQM of min–max normalised final score",
+                    reference: float | None = None) -> Path:
+    """Horizontal bars from CI low to CI high per row, the point estimate as a tick."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -439,12 +442,15 @@ def _plot_intervals(rows: list[dict], title: str, path: Path) -> Path:
     lo = np.array([r["ci_low"] for r in rows])
     hi = np.array([r["ci_high"] for r in rows])
     ax.barh(y, hi - lo, left=lo, height=0.6, alpha=0.4, label=f"{1 - CI_ALPHA:.0%} CI")
-    ax.plot([r["iqm"] for r in rows], y, "k|", markersize=18, markeredgewidth=2, label="IQM")
-    ax.set_yticks(y, [r["config"] for r in rows])
-    # Normalised scores live in [0, 1]; a fixed range makes reports comparable at a glance.
+    ax.plot([r[point] for r in rows], y, "k|", markersize=18, markeredgewidth=2,
+            label=point)
+    if reference is not None:
+        ax.axvline(reference, color="grey", ls="--", lw=1)
+    ax.set_yticks(y, [r["config"] for r in rows] if labels is None else labels)
+    # Scores and probabilities live in [0, 1]; a fixed range makes reports comparable.
     ax.set_xlim(min(0.0, float(lo.min())) - 0.03, max(1.0, float(hi.max())) + 0.03)
-    ax.set_xlabel("IQM of min–max normalised final score")
-    ax.set_ylabel("configuration")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel("configuration" if labels is None else "")
     ax.set_title(title)
     ax.grid(axis="x", alpha=0.3)
     ax.legend(fontsize="small")
@@ -739,31 +745,12 @@ def _improvement(doc: _Doc, sw: _Sweep, pairs: list[tuple[str, str]] | None):
                                              "tasks"], rows)
     plotted = [r for r in rows if r["p_improvement"] is not None]
     if plotted:
-        path = _plot_improvement(plotted, doc.out / "probability_of_improvement.png")
+        path = _plot_intervals(plotted, "probability of improvement",
+                               doc.out / "probability_of_improvement.png",
+                               point="p_improvement",
+                               labels=[f"P({r['x']} > {r['y']})" for r in plotted],
+                               xlabel="P(X > Y)", reference=0.5)
         doc.image(path, "probability of improvement with confidence intervals")
-
-
-def _plot_improvement(rows: list[dict], path: Path) -> Path:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from pglab.theory.plots import save_figure
-
-    fig, ax = plt.subplots(figsize=(6.4, 0.5 * len(rows) + 1.6))
-    y = np.arange(len(rows))[::-1]
-    lo = np.array([r["ci_low"] for r in rows])
-    hi = np.array([r["ci_high"] for r in rows])
-    ax.barh(y, hi - lo, left=lo, height=0.6, alpha=0.4, label=f"{1 - CI_ALPHA:.0%} CI")
-    ax.plot([r["p_improvement"] for r in rows], y, "k|", markersize=16, markeredgewidth=2,
-            label="P(X > Y)")
-    ax.axvline(0.5, color="grey", ls="--", lw=1)
-    ax.set_yticks(y, [f"P({r['x']} > {r['y']})" for r in rows])
-    ax.set_xlim(0, 1)
-    ax.set_xlabel("probability of improvement")
-    ax.grid(axis="x", alpha=0.3)
-    ax.legend(fontsize="small")
-    return save_figure(fig, path)
 
 
 PROFILE_TAUS = np.linspace(0.0, 1.0, 51)
