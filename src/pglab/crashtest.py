@@ -296,6 +296,14 @@ class Harness:
             self.run_seconds.setdefault(family, reply["seconds"])
         return None if reply["ok"] else reply["error"]
 
+    def cli(self, argv: list[str], faults: str = "") -> tuple[int, str]:
+        """``pglab ARGV`` in the runner, with the `pglab.faults` rules ``faults`` in force
+        for that call; returns its exit code and what it wrote on stderr."""
+        reply = self._call(op="cli", argv=argv, faults=faults)
+        if not reply["ok"]:
+            raise RuntimeError(f"pglab {' '.join(argv)} raised {reply['error']}")
+        return reply["code"], reply["stderr"]
+
     def reference(self, family: str) -> Path:
         if ("run", family) not in self._refs:
             out = self.work / "ref" / family
@@ -408,14 +416,15 @@ class Harness:
 
     def random_kills(self, families: list[str], window: float | None = None) -> list[Outcome]:
         """One trial with one fresh case per entry of ``families``, killed at a random
-        instant up to ``window`` s (default: the runs' estimated time together) after its
-        first checkpoint."""
+        instant up to ``window`` s after its first checkpoint (default: half the time the
+        runs take together, which they do sharing one interpreter, so that most are
+        still running)."""
         for f in families:
             self.reference(f)
         cases = [Case(f) for f in families]
         outs = [self._new_dir(c) for c in cases]
         if window is None:
-            window = sum(self.run_seconds[f] for f in families)
+            window = 0.5 * sum(self.run_seconds[f] for f in families)
         clock = self.rng.uniform(0.0, window)
         fired = self._trial([(c, o, None) for c, o in zip(cases, outs)], clock)
         outcomes = []
@@ -538,12 +547,27 @@ def _serve() -> int:
         try:
             if req["op"] == "train":
                 train(run_spec(req["family"], req["out"], req["steps"]), quiet=True)
+            elif req["op"] == "cli":
+                import contextlib
+                import io
+
+                from pglab import faults
+                from pglab.cli import main
+                err = io.StringIO()
+                faults.install(faults.parse_rules(req["faults"]))
+                try:
+                    with contextlib.redirect_stderr(err):
+                        code = main(req["argv"])
+                finally:
+                    faults.install([])
+                reply = {"ok": True, "code": code, "stderr": err.getvalue()}
             elif req["op"] == "sweep-reference":
                 from pglab.runner import expand, load_sweep
                 for g in expand(load_sweep(req["spec"]), req["out"]).groups:
                     for s in g.spec.seeds:
                         train(dataclasses.replace(g.spec, seeds=(s,), cpu=None), quiet=True)
-            reply = {"ok": True, "seconds": time.perf_counter() - t}
+            if req["op"] != "cli":
+                reply = {"ok": True, "seconds": time.perf_counter() - t}
         except Exception as e:  # noqa: BLE001 - the harness reports it
             reply = {"ok": False, "error": f"{type(e).__name__}: {e}"}
         replies.write(json.dumps(reply) + "\n")
@@ -573,6 +597,13 @@ def _trial(path: str) -> int:
             owner[id(rule)] = i
     if plan["clock"] is not None:
         rules.append(faults.Rule("checkpoint.renamed", 1, "note"))
+    # One run of each family first, to its end: the threads then share traced programs
+    # (started cold together, each would trace every program itself), and gymnasium has
+    # imported each env's module (which is not safe from two threads at once).
+    for family in dict.fromkeys(c["family"] for c in plan["cases"]):
+        warm = Path(plan["report"]).with_suffix(f".warm-{family}")
+        train(run_spec(family, warm), quiet=True)
+        shutil.rmtree(warm, ignore_errors=True)
 
     def on_pause(rule, where):
         if rule.action == "note":
@@ -582,10 +613,6 @@ def _trial(path: str) -> int:
         events.put(("paused", owner[id(rule)]))
 
     faults.install(rules, on_pause)
-    # gymnasium imports an env's module on first use, which is not safe from two threads.
-    from pglab.envs import make_env
-    for env_id in {FAMILIES[c["family"]]["env_id"] for c in plan["cases"]}:
-        make_env(env_id).close()
 
     def work(i: int, c: dict) -> None:
         try:

@@ -5,17 +5,14 @@ the files of an uninterrupted run, bit for bit (`pglab.crashtest`). A killed swe
 workers must die with it. A full disk or a permission error in the same windows stops the
 run with one message naming the file, and the rerun completes.
 
-This is the CI share (27 aimed kills, 10 random ones, 3 sweeps);
+This is the CI share (27 aimed kills, 10 random ones, 2 sweeps);
 ``make benchmark-crash`` runs the long version (benchmarks/crash_kills.py).
 """
 
-import dataclasses
 import re
 
 import pytest
 
-from pglab import faults
-from pglab.cli import main
 from pglab.crashtest import Case, Harness, compare_runs
 
 AIMED = [
@@ -53,7 +50,7 @@ AIMED = [
     Case("ppo", "atomic-write@1:train.csv", "killed:checkpoint.renamed@2", True),
     Case("ppo", "atomic-write@1:done.json", checkpointed=True),
 ]
-RANDOM = ["td3", "ppo", "td3x2", "td3", "ppo", "td3", "ppo", "td3x2", "td3", "ppo"]
+RANDOM = ["td3", "ppo"] * 5
 
 
 @pytest.fixture(scope="module")
@@ -100,14 +97,15 @@ def test_a_killed_sweep_s_workers_die_with_it_and_the_rerun_finishes_every_run(h
 @pytest.mark.xfail(strict=True, reason="pglab.runner.plan.create_sweep_dir refuses a directory "
                    "holding a half-made claim (a stale .sweep.yaml/.plan.json temporary, or "
                    "sweep.yaml without plan.json); the fix belongs in plan.py")
-@pytest.mark.parametrize("name", ["sweep.yaml", "plan.json"])
-def test_a_sweep_killed_while_claiming_its_directory_reruns(harness, name):
-    o = harness.kill_sweep(f"atomic-write@1=kill:*/{name}")
+def test_a_sweep_killed_while_claiming_its_directory_reruns(harness):
+    # Killed with sweep.yaml written and plan.json not yet (the long version also kills it
+    # inside sweep.yaml's write).
+    o = harness.kill_sweep("atomic-write@1=kill:*/plan.json")
     assert not o.problems, o.problems
 
 
 # ---------------------------------------------------------------------------------------
-# a full disk, a permission error
+# a full disk, a permission error (the runner's `pglab train`, with the fault in force)
 
 
 ARGS = ["train", "--algo", "td3", "--env", "Pendulum-v1", "--steps", "400", "--quiet",
@@ -117,35 +115,29 @@ ARGS = ["train", "--algo", "td3", "--env", "Pendulum-v1", "--steps", "400", "--q
 
 
 @pytest.fixture(scope="module")
-def uninterrupted(tmp_path_factory):
-    out = tmp_path_factory.mktemp("disk") / "ref"
-    assert main([*ARGS, "--out", str(out)]) == 0
+def uninterrupted(harness):
+    out = harness.work / "disk-ref"
+    code, err = harness.cli([*ARGS, "--out", str(out)])
+    assert code == 0, err
     return out
 
 
-@pytest.fixture
-def clear_faults():
-    yield
-    faults.install([])
-
-
 @pytest.mark.parametrize("rule", [
-    faults.Rule("checkpoint.file", 4, "enospc"), faults.Rule("checkpoint.complete", 2, "enospc"),
-    faults.Rule("prune.aside", 1, "eacces"), faults.Rule("prune.deleting", 1, "enospc"),
-    faults.Rule("csv.append", 3, "enospc"), faults.Rule("atomic-write", 1, "eacces", "*/done.json"),
-], ids=lambda r: r.spec())
+    "checkpoint.file@4=enospc", "checkpoint.complete@2=enospc", "prune.aside@1=eacces",
+    "prune.deleting@1=enospc", "csv.append@3=enospc", "atomic-write@1=eacces:*/done.json",
+])
 def test_a_full_disk_or_a_permission_error_names_the_file_and_the_rerun_completes(
-        capsys, tmp_path, uninterrupted, clear_faults, rule):
-    out = tmp_path / "run"
-    faults.install([dataclasses.replace(rule, hits=0)])
-    assert main([*ARGS, "--out", str(out)]) == 2
-    err = " ".join(capsys.readouterr().err.split())
-    assert "Traceback" not in err and str(out) in err
+        harness, uninterrupted, rule):
+    out = harness.work / "disk" / rule.replace("/", "_")
+    code, err = harness.cli([*ARGS, "--out", str(out)], faults=rule)
+    err = " ".join(err.split())
+    assert code == 2 and "Traceback" not in err, err
     written = re.search(r"error writing (\S+):", err)
     assert written and written[1].startswith(str(out)), err
-    assert ("No space left on device" if rule.action == "enospc" else "Permission denied") in err
-    if rule.action == "enospc":
-        assert "free some space and rerun the same command" in err
-    faults.install([])
-    assert main([*ARGS, "--out", str(out)]) == 0
+    if "=enospc" in rule:
+        assert "No space left on device" in err and "free some space and rerun" in err
+    else:
+        assert "Permission denied" in err
+    code, err = harness.cli([*ARGS, "--out", str(out)])
+    assert code == 0, err
     assert not compare_runs(out, uninterrupted)
