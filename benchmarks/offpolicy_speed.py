@@ -68,7 +68,9 @@ def log_every_for(warmup: int) -> int:
 
 
 def worker_pglab(args) -> dict:
-    import pglab  # noqa: F401, I001  (first: configures XLA before jax is imported)
+    import pglab
+
+    pglab.configure_cpu()  # what `pglab train` runs with, before JAX starts
     import csv
     import dataclasses
 

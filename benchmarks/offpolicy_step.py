@@ -24,7 +24,9 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3)
     args = ap.parse_args()
 
-    import pglab  # noqa: F401  (configures XLA before jax is imported)
+    import pglab
+
+    pglab.configure_cpu()  # what `pglab train` runs with, before JAX starts
     import dataclasses
 
     import numpy as np

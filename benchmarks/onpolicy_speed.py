@@ -125,7 +125,9 @@ def check_pglab_config(cfg) -> None:
 
 
 def worker_pglab(args) -> dict:
-    import pglab  # noqa: F401, I001  (first: configures XLA before jax is imported)
+    import pglab
+
+    pglab.configure_cpu()  # what `pglab train` runs with, before JAX starts
     import csv
     import dataclasses
 

@@ -26,7 +26,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pglab.theory import random_mdp
+import pglab
+from pglab.theory import float64_scope, random_mdp
 from pglab.theory.driver import compiled_run, initial_state
 from pglab.theory.methods import hyper, make_method
 
@@ -174,4 +175,6 @@ def main():
 
 
 if __name__ == "__main__":
-    main()
+    pglab.configure_cpu()  # as `pglab theory` runs, before JAX starts
+    with float64_scope():  # the sweep and the solve floor below are jitted here, in float64
+        main()

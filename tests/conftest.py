@@ -13,10 +13,15 @@ if hasattr(os, "sched_setaffinity"):
     _index = int(_worker[2:]) if _worker[2:].isdigit() else 0
     os.sched_setaffinity(0, {_cpus[_index % len(_cpus)]})
 
+import pglab  # noqa: E402
+
+# The suite runs what the `pglab` command runs: single-threaded Eigen, synchronous dispatch
+# (the other half of the mitigation above; README, "Numerics and the CPU runtime").
+pglab.configure_cpu()
+
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
-import pglab.theory  # noqa: F401  (turns on float64 before any array is made)
 from pglab.theory.mdp import FiniteMDP, random_mdp  # noqa: E402
 
 

@@ -14,6 +14,8 @@ from typing import Callable
 
 from rich.console import Console
 
+from pglab.runtime import configure_cpu
+
 
 @dataclass(frozen=True)
 class Command:
@@ -178,6 +180,8 @@ def dispatch(argv: list[str]) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    # Before any command imports JAX: its CPU client reads these settings when it starts.
+    configure_cpu()
     return dispatch(sys.argv[1:] if argv is None else argv)
 
 

@@ -1,7 +1,11 @@
-"""Process-level runtime settings: which CPUs a training process uses.
+"""Process-level runtime settings: JAX's CPU runtime and which CPUs a training process uses.
 
-The jitted updates run on one core: XLA runs Eigen single-threaded (see
-`pglab._configure_xla`), and its threads are pinned to that core. Left unpinned, the caller
+Nothing here runs on import. `configure_cpu` applies the XLA CPU settings pglab relies on
+(the `pglab` command calls it first thing); the pinning functions change affinity only for
+the duration of a `with` block.
+
+The jitted updates run on one core: XLA runs Eigen single-threaded (`configure_cpu`), and
+its threads are pinned to that core. Left unpinned, the caller
 and XLA's worker threads are scheduled on different cores, and every one of the thousands
 of small calls per second pays a cross-core wake-up: on this project's 2-core machine an
 unpinned TD3 run did ~600 env steps/s and the same run pinned ~1000. Pinning also avoids
@@ -15,13 +19,94 @@ only the Python thread stepping the envs moves to the host CPU.
 from __future__ import annotations
 
 import os
+import sys
+import warnings
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator
 
-__all__ = ["pin_to_one_cpu", "parse_cpu", "pinned", "training_cpus", "TrainingCPUs",
-           "choose_cpus", "pin_this_thread"]
+__all__ = ["configure_cpu", "cpu_configured", "jax_started", "warn_if_cpu_unconfigured",
+           "pin_to_one_cpu",
+           "parse_cpu", "pinned", "training_cpus", "TrainingCPUs", "choose_cpus",
+           "pin_this_thread"]
+
+EIGEN_FLAG = "--xla_cpu_multi_thread_eigen"
+_warned = False
+
+
+def _opted_out() -> bool:
+    return os.environ.get("PGLAB_XLA_DEFAULTS", "1") == "0"
+
+
+def jax_started() -> bool:
+    """Whether JAX has created its backends (the CPU client reads its settings then)."""
+    if "jax" not in sys.modules:
+        return False
+    try:
+        from jax._src.xla_bridge import backends_are_initialized
+    except ImportError:  # another JAX layout: assume the worst
+        return True
+    return backends_are_initialized()
+
+
+def cpu_configured() -> bool:
+    """Whether JAX's CPU client has (or, not created yet, will get) `configure_cpu`'s
+    settings: XLA_FLAGS names the Eigen flag (pglab's value or the user's own) and
+    asynchronous dispatch is off."""
+    if EIGEN_FLAG not in os.environ.get("XLA_FLAGS", "") or "jax" not in sys.modules:
+        return False
+    import jax
+
+    return not jax.config.read("jax_cpu_enable_async_dispatch")
+
+
+def configure_cpu() -> bool:
+    """Run XLA's CPU client with single-threaded Eigen and synchronous dispatch.
+
+    On jaxlib 0.10.2 a jitted, vmapped computation on the CPU occasionally never completes:
+    the caller waits on the result while every Eigen worker thread sleeps (seen in this
+    project's test suite; reported upstream, e.g. jax-ml/jax#25861 and PyAutoFit#1530, where
+    the multi-threaded Eigen pool is the culprit). This appends
+    ``--xla_cpu_multi_thread_eigen=false`` to ``XLA_FLAGS`` (unless ``XLA_FLAGS`` already
+    sets that flag: the user's value wins; child processes inherit it) and sets
+    ``jax_cpu_enable_async_dispatch`` to False.
+
+    Both are read when JAX creates its CPU client, so call this before the first JAX
+    computation (importing pglab or jax is fine; the `pglab` command calls it first). Called
+    later it changes nothing and, if the settings are not already in effect, warns once.
+    ``PGLAB_XLA_DEFAULTS=0`` makes it a no-op that keeps JAX's defaults.
+
+    Returns:
+        Whether the settings are in effect for this process's CPU client.
+    """
+    if _opted_out():
+        return False
+    if jax_started():
+        warn_if_cpu_unconfigured()
+        return cpu_configured()
+    flags = os.environ.get("XLA_FLAGS", "")
+    if EIGEN_FLAG not in flags:
+        os.environ["XLA_FLAGS"] = f"{flags} {EIGEN_FLAG}=false".strip()
+    import jax
+
+    jax.config.update("jax_cpu_enable_async_dispatch", False)
+    return True
+
+
+def warn_if_cpu_unconfigured() -> None:
+    """One warning, once per process, if JAX's CPU client runs (or is about to, with its
+    current settings) without `configure_cpu`'s settings; silent with PGLAB_XLA_DEFAULTS=0.
+    Training calls it where it starts."""
+    global _warned
+    if _warned or _opted_out() or cpu_configured():
+        return
+    _warned = True
+    when = "started" if jax_started() else "about to start"
+    warnings.warn(f"pglab: JAX's CPU runtime {when} without pglab.configure_cpu() (single-"
+                  f"threaded Eigen, synchronous dispatch), so jaxlib 0.10.2 may hang on a "
+                  f"vmapped program; call it before the first JAX computation, or set "
+                  f"PGLAB_XLA_DEFAULTS=0 to keep JAX's defaults", RuntimeWarning, stacklevel=3)
 
 CPU_CHOICES = "'auto', 'one', 'none', a CPU index N or a pair N,M"
 

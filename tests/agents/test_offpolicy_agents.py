@@ -273,11 +273,12 @@ def test_sac_losses_and_temperature_step_by_hand():
     np.testing.assert_allclose(m["actor_loss"], np.mean(alpha * logp - qa.min(0)), rtol=1e-4)
     np.testing.assert_allclose(m["entropy"], -logp.mean(), rtol=1e-4)
     # Temperature: gradient −mean(log π + H̄) with H̄ = −dim(A); Adam's first step is
-    # −lr · g / (|g| + ε).
+    # −lr · g / (|g| + ε), up to float32's bias correction: 1 − β₂ is 1.3e-5 off in float32,
+    # its square root 6e-6.
     g = -np.mean(logp - ACT)
     np.testing.assert_allclose(float(new.log_alpha),
                                float(state.log_alpha) - cfg.alpha_lr * g / (abs(g) + 1e-8),
-                               rtol=1e-6)
+                               rtol=1e-5)
 
 
 @pytest.mark.parametrize("field,value,needle", [

@@ -179,7 +179,7 @@ def test_reinforce_episode_masks_and_returns_match_a_python_loop():
     start = np.zeros((40, 3), bool)
     start[1:] = done[:-1]
     start[0] = [True, False, True]   # column 1's first episode began before the rollout
-    g = rng.normal(size=(40, 3))
+    g = rng.normal(size=(40, 3)).astype(np.float32)  # the rollouts' dtype: copied exactly
     started, finished = map(np.asarray, episode_masks(jnp.asarray(start), jnp.asarray(done)))
     g0 = np.asarray(episode_returns(jnp.asarray(g), jnp.asarray(start)))
     for b in range(3):

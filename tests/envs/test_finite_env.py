@@ -2,8 +2,6 @@
 start states against P and ρ, Monte Carlo returns against exact values, masks, snapshots."""
 
 import json
-import subprocess
-import sys
 import warnings
 
 import gymnasium as gym
@@ -39,13 +37,6 @@ def test_check_env_passes_without_warnings(mdp):
     _no_warnings(check_env, gym.make(FINITE_MDP_ID, mdp=mdp).unwrapped)
     # Without a spec the checker cannot re-make the env for its render check: skip that.
     _no_warnings(check_env, FiniteMDPEnv(mdp), skip_render_check=True)
-
-
-def test_importing_the_envs_leaves_jax_in_float32_mode():
-    code = ("import sys, jax, pglab.envs; "
-            "assert 'pglab.theory' not in sys.modules; "
-            "assert not jax.config.jax_enable_x64")
-    subprocess.run([sys.executable, "-c", code], check=True, timeout=120)
 
 
 def test_two_state_dynamics_by_hand():

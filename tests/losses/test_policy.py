@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 from scipy import special, stats
 
-import pglab.theory  # noqa: F401  (float64 mode, as in the rest of the suite)
 from pglab.losses import (
     adaptive_kl_beta, categorical_entropy, categorical_kl, categorical_log_prob,
     clipped_surrogate_loss, gaussian_entropy, gaussian_kl, gaussian_log_prob, kl_penalty_loss,

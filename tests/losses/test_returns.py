@@ -6,7 +6,6 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import pglab.theory  # noqa: F401  (float64 mode, as in the rest of the suite)
 from pglab.losses import discounted_returns, gae
 
 T, B = 7, 5

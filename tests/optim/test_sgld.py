@@ -9,7 +9,6 @@ import numpy as np
 import optax
 import pytest
 
-import pglab.theory  # noqa: F401  (float64 mode, as in the rest of the suite)
 from pglab.optim import (
     PreconditionedSGLDState, SGLDState, annealed_inverse_temperature, langevin_noise,
     preconditioned_sgld, preconditioned_sgld_terms, sgld,
@@ -179,31 +178,33 @@ def test_determinism(make):
 
 # (6) jit, nested pytrees, dtypes ------------------------------------------------------------
 
+@pytest.mark.parametrize("x64", [False, True])
 @pytest.mark.parametrize("make", [lambda: sgld(1e-2, beta=0.1, seed=2),
                                   lambda: preconditioned_sgld(1e-2, 0.1, seed=2)])
-def test_jit_nested_float32(make):
-    assert jax.config.jax_enable_x64  # the float32 check below is meaningful only in x64 mode
-    params = {"dense_0": {"kernel": jnp.full((3, 2), 0.5, jnp.float32),
-                          "bias": jnp.zeros((2,), jnp.float32)},
-              "head": {"kernel": jnp.ones((2, 1), jnp.float32)}}
-    grads = jax.tree_util.tree_map(lambda x: x + 1.0, params)
-    opt = make()
-    state = opt.init(params)
-    u_eager, s_eager = opt.update(grads, state)
-    u_jit, s_jit = jax.jit(opt.update)(grads, state)
-    for x, y in zip(jax.tree_util.tree_leaves(u_eager), jax.tree_util.tree_leaves(u_jit)):
-        np.testing.assert_allclose(x, y, rtol=1e-6, atol=1e-7)
-    assert jax.tree_util.tree_structure(u_jit) == jax.tree_util.tree_structure(params)
-    new_params = optax.apply_updates(params, u_jit)
-    for tree in (u_eager, u_jit, new_params) + ((s_jit.nu,) if hasattr(s_jit, "nu") else ()):
-        assert all(x.dtype == jnp.float32 for x in jax.tree_util.tree_leaves(tree))
-    assert s_jit.count.dtype == jnp.int32 and int(s_jit.count) == 1
-    np.testing.assert_array_equal(jax.random.key_data(s_eager.key),
-                                  jax.random.key_data(s_jit.key))
-    # Noise in float32 too.
-    noise = langevin_noise(jax.random.key(0), params)
-    assert all(x.dtype == jnp.float32 for x in jax.tree_util.tree_leaves(noise))
-    assert isinstance(sgld(0.1).init(params), SGLDState)
+def test_jit_nested_float32(make, x64):
+    # float32 parameters stay float32 whatever the default float (x64: float64).
+    with jax.enable_x64(x64):
+        params = {"dense_0": {"kernel": jnp.full((3, 2), 0.5, jnp.float32),
+                              "bias": jnp.zeros((2,), jnp.float32)},
+                  "head": {"kernel": jnp.ones((2, 1), jnp.float32)}}
+        grads = jax.tree_util.tree_map(lambda x: x + 1.0, params)
+        opt = make()
+        state = opt.init(params)
+        u_eager, s_eager = opt.update(grads, state)
+        u_jit, s_jit = jax.jit(opt.update)(grads, state)
+        for x, y in zip(jax.tree_util.tree_leaves(u_eager), jax.tree_util.tree_leaves(u_jit)):
+            np.testing.assert_allclose(x, y, rtol=1e-6, atol=1e-7)
+        assert jax.tree_util.tree_structure(u_jit) == jax.tree_util.tree_structure(params)
+        new_params = optax.apply_updates(params, u_jit)
+        for tree in (u_eager, u_jit, new_params) + ((s_jit.nu,) if hasattr(s_jit, "nu") else ()):
+            assert all(x.dtype == jnp.float32 for x in jax.tree_util.tree_leaves(tree))
+        assert s_jit.count.dtype == jnp.int32 and int(s_jit.count) == 1
+        np.testing.assert_array_equal(jax.random.key_data(s_eager.key),
+                                      jax.random.key_data(s_jit.key))
+        # Noise in float32 too.
+        noise = langevin_noise(jax.random.key(0), params)
+        assert all(x.dtype == jnp.float32 for x in jax.tree_util.tree_leaves(noise))
+        assert isinstance(sgld(0.1).init(params), SGLDState)
 
 
 # (7) validation ------------------------------------------------------------------------------

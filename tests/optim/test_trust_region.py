@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 from jax.flatten_util import ravel_pytree
 
-import pglab.theory  # noqa: F401  (float64 mode, as in the rest of the suite)
 from pglab.losses import categorical_kl, gaussian_kl, gaussian_log_prob, surrogate_objective
 from pglab.optim import (
     backtracking_line_search, conjugate_gradient, fisher_vector_product, natural_step,
@@ -38,10 +37,12 @@ def _policy(params, obs):
     return h @ params["w2"] + params["b2"], params["log_std"]
 
 
-PARAMS0 = _init_params(0)
-THETA0, UNRAVEL = ravel_pytree(PARAMS0)        # the flat vector [28]
-OBS = np.random.default_rng(1).normal(size=(N_OBS, 3))
-MEAN0, LOG_STD0 = (np.asarray(x) for x in _policy(PARAMS0, OBS))
+# Module constants are made at import, before conftest.py's per-test float64 scope.
+with jax.enable_x64(True):
+    PARAMS0 = _init_params(0)
+    THETA0, UNRAVEL = ravel_pytree(PARAMS0)        # the flat vector [28]
+    OBS = np.random.default_rng(1).normal(size=(N_OBS, 3))
+    MEAN0, LOG_STD0 = (np.asarray(x) for x in _policy(PARAMS0, OBS))
 
 
 def _mean_kl_tree(params):
@@ -70,7 +71,8 @@ def _gaussian_fisher_closed_form(theta):
     return f_mean + 2.0 * np.asarray(jac_ls).T @ np.asarray(jac_ls)
 
 
-HESSIAN = np.asarray(jax.jit(jax.hessian(_mean_kl_flat))(THETA0))
+with jax.enable_x64(True):
+    HESSIAN = np.asarray(jax.jit(jax.hessian(_mean_kl_flat))(THETA0))
 
 
 def test_fvp_equals_explicit_hessian_and_closed_form_fisher(rng):
@@ -174,8 +176,9 @@ def test_natural_step_on_pytree_keeps_dtypes():
 
 # --- backtracking line search ------------------------------------------------------------
 
-OLD = {"a": jnp.array([0.5, -1.0]), "b": jnp.array([[1.0, 2.0, 0.0]])}
-STEP_DIR = {"a": jnp.array([0.1, 0.1]), "b": jnp.array([[0.1, -0.1, 0.1]])}  # ‖·‖² = 0.05
+with jax.enable_x64(True):
+    OLD = {"a": jnp.array([0.5, -1.0]), "b": jnp.array([[1.0, 2.0, 0.0]])}
+    STEP_DIR = {"a": jnp.array([0.1, 0.1]), "b": jnp.array([[0.1, -0.1, 0.1]])}  # ‖·‖² = 0.05
 
 
 def _sqdist(p, q):

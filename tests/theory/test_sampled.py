@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from pglab.theory import driver, methods, sampled
+from pglab.theory import driver, float64, methods, sampled
 from pglab.theory import evaluation as E
 from pglab.theory import gradients as G
 
@@ -45,6 +45,7 @@ def _np_fisher(traj, pi, gamma):
 
 
 @pytest.fixture(scope="module")
+@float64  # set up before the per-test scope of conftest.py: its own arrays need one
 def setup(mdp):
     rng = np.random.default_rng(7)
     theta = jnp.asarray(0.7 * rng.normal(size=(5, 3)))

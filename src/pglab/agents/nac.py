@@ -43,8 +43,8 @@ rescales by F⁻¹ and reaches k* first. The rollouts are a vectorised numpy sim
 dynamics of `pglab.envs.lqr.LQREnv` (`simulate`; `env_rollouts` runs the env itself, and
 the tests check the two agree to rounding).
 
-Everything is numpy float64 and deterministic given the seed. Importing this module imports
-`pglab.theory.lqr`, which turns on jax's float64 mode (the closed forms need it).
+Everything is numpy float64 and deterministic given the seed; the closed forms of
+`pglab.theory.lqr` it compares with are float64 too (they run in the lab's float64 scope).
 
 References:
     Peters & Schaal (2008), "Natural Actor-Critic", Neurocomputing 71(7–9), §3.4 and Table 2

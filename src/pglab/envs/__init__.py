@@ -28,5 +28,5 @@ from pglab.envs.vector import PolicySpec, make_vec_env, policy_spec, true_next_o
 __all__ += ["PolicySpec", "make_vec_env", "policy_spec", "true_next_obs"]
 
 # pglab/LQR-v0 (a linear-quadratic regulator), pglab/TwoState-v0 and pglab/FiniteMDP-v0 (a
-# pglab.theory FiniteMDP as an env). Neither module imports pglab.theory at import time.
+# pglab.theory FiniteMDP as an env).
 from pglab.envs import finite, lqr  # noqa: F401

@@ -37,7 +37,9 @@ The environment is pure (deterministic, stateless, one step), so the study does 
 jitted `lax.scan`, vmapped over seeds (ARCHITECTURE.md, "Seeds are a batch axis"). The
 gymnasium env is there for the generic agents and loops (``pglab/ContinuousBandit-v0``).
 
-Everything is float32 explicitly: the test suite turns on jax's x64 mode globally.
+Everything is float32 explicitly, whatever JAX's default float (a caller inside
+`pglab.theory.float64_scope`, or with JAX_ENABLE_X64 set): the hit rates above are
+float32 measurements.
 
 References:
     Kamalaruban, Tekin, Rolland, Cevher, "Reinforcement Learning with Langevin Dynamics"

@@ -29,9 +29,7 @@ Registered ids:
 * ``pglab/FiniteMDP-v0``: any MDP, given as ``mdp=`` (a `FiniteMDP`) or ``path=`` (an
   ``.npz`` written by `FiniteMDP.save`).
 
-Importing this module does not import `pglab.theory` (which turns on jax's float64 mode
-for the whole process); building an env does, since it needs `FiniteMDP`. The env itself
-is numpy only: the MDP's arrays are copied to float64 numpy arrays once.
+The env itself is numpy only: the MDP's arrays are copied to float64 numpy arrays once.
 
 References:
     Puterman, "Markov Decision Processes" (1994), §6.1 (discounted MDPs); Kakade (2001),
@@ -43,14 +41,13 @@ from __future__ import annotations
 import math
 import numbers
 import os
-from typing import TYPE_CHECKING, Any, ClassVar
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-if TYPE_CHECKING:
-    from pglab.theory.mdp import FiniteMDP
+from pglab.theory.mdp import FiniteMDP, two_state
 
 __all__ = ["FINITE_MDP_ID", "TWO_STATE_ID", "FiniteMDPEnv", "effective_horizon",
            "two_state_env"]
@@ -128,8 +125,6 @@ class FiniteMDPEnv(gym.Env):
 
     def __init__(self, mdp: FiniteMDP | None = None, path: str | os.PathLike | None = None,
                  horizon: int | None = None, render_mode: str | None = None):
-        from pglab.theory.mdp import FiniteMDP
-
         if render_mode is not None:
             raise ValueError(f"render_mode must be None (FiniteMDPEnv renders nothing), got "
                              f"{render_mode!r}")
@@ -221,8 +216,6 @@ def two_state_env(gamma: float = 0.99, stay_rewards: tuple[float, float] = (1.0,
     References:
         Kakade (2001); theory.md §7.
     """
-    from pglab.theory.mdp import two_state
-
     return FiniteMDPEnv(two_state(gamma, stay_rewards), horizon=horizon,
                         render_mode=render_mode)
 

@@ -13,8 +13,8 @@ Both stop the backward recursion, so no credit leaks from the next episode into 
 ``next_values[t]`` must therefore be V of the true s_{t+1}, which on an auto-reset vector
 env is *not* ``values[t + 1]`` (the first state of the next episode).
 
-Dtypes follow the inputs: float32 rollouts give float32 results even with float64 mode on
-(as `pglab.theory` turns it on); γ and λ are cast to the rollout dtype.
+Dtypes follow the inputs: float32 rollouts give float32 results whatever JAX's default
+float; γ and λ are cast to the rollout dtype.
 """
 
 from __future__ import annotations

@@ -1,9 +1,9 @@
 """MLP building blocks.
 
 Every network works in the *normalised* action box [-1, 1]^d; agents map to and from the
-env's bounds at the boundary. Parameters are float32 whatever jax's default dtype is
-(`pglab.theory` turns float64 on globally), so a test process that imports both still runs
-the deep agents in float32.
+env's bounds at the boundary. Parameters are float32 whatever JAX's default dtype is
+(JAX_ENABLE_X64, or a float64 scope around the call): the agents' configuration, and the
+tolerances of their tests, are float32.
 """
 
 from __future__ import annotations

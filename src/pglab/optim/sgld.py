@@ -34,7 +34,7 @@ update, the paper's t), so the first update uses β_1 = β.
 
 Every leaf is treated in its own dtype: the coefficients are computed in the default float
 precision and cast to the leaf's dtype, and the noise is drawn in it, so float32 parameters
-stay float32 even when float64 mode is on (as `pglab.theory` turns it on).
+stay float32 and float64 ones float64, whatever JAX's default float.
 
 References:
     Welling & Teh (2011), "Bayesian learning via stochastic gradient Langevin dynamics",

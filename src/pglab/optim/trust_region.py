@@ -12,8 +12,8 @@ The pieces of one TRPO update, each a pure function over parameter pytrees:
 Parameters may be a flat vector or any pytree of arrays; vectors in parameter space
 (gradients, directions, steps) are pytrees of the same structure. All four functions
 trace: under `jax.jit` the hyperparameters may be Python numbers (checked eagerly) or
-arrays (trusted). Each leaf keeps its dtype, so float32 policies stay float32 with
-float64 mode on.
+arrays (trusted). Each leaf keeps its dtype, so float32 policies stay float32 whatever
+JAX's default float.
 
 References:
     Kakade (2001), "A natural policy gradient", NIPS. Schulman, Levine, Moritz, Jordan,

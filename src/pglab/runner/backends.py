@@ -39,6 +39,7 @@ from pathlib import Path
 from typing import Any, Callable, Sequence
 
 from pglab.runner.plan import Plan
+from pglab.runtime import configure_cpu
 
 __all__ = ["BACKENDS", "Task", "tasks_of", "run_plan", "SweepStatus"]
 
@@ -265,6 +266,7 @@ def _run_local(tasks: list[Task], status: SweepStatus, **_: Any) -> None:
 
 def _init_worker(cpus, parent: int) -> None:
     _die_with(parent, parent=True)
+    configure_cpu()  # a fresh process: the settings of the `pglab` command that spawned it
     # Each pool process takes one CPU of the queue, so N workers use N distinct cores.
     if hasattr(os, "sched_setaffinity"):
         try:
@@ -353,6 +355,7 @@ def _run_ray(tasks: list[Task], status: SweepStatus, address: str | None = None,
 
 
 def _run_ray_task(specs: Sequence[Any], driver: tuple[int, str]) -> list[str]:
+    configure_cpu()  # a Ray worker is another process: the `pglab` command's settings
     # Another host cannot watch the driver's pid; Ray ends a dead driver's tasks there.
     if driver[1] == socket.gethostname():
         _die_with(driver[0], parent=False)

@@ -70,6 +70,7 @@ def sweep(cfg: Sweep) -> int:
     from rich.console import Console
 
     from pglab.runner import expand, load_sweep, run_plan, scaled, write_plan
+    from pglab.runner.spec import is_theory_spec
 
     if cfg.workers < 1:
         raise ValueError(f"--workers must be >= 1, got {cfg.workers}")
@@ -77,9 +78,7 @@ def sweep(cfg: Sweep) -> int:
         raise ValueError(f"--max-lanes must be >= 1, got {cfg.max_lanes}")
     if cfg.retries < 0:
         raise ValueError(f"--retries must be >= 0, got {cfg.retries}")
-    from pglab.runner.spec import is_theory_spec
-
-    if is_theory_spec(cfg.spec):  # before anything imports pglab.theory (float64 mode)
+    if is_theory_spec(cfg.spec):
         return _theory_sweep(cfg)
     spec = scaled(load_sweep(cfg.spec), cfg.scale)
     out = cfg.out or default_out(spec.name, cfg.scale)

@@ -136,9 +136,7 @@ def is_theory_spec(path: str | Path) -> bool:
 
     Never raises: an unreadable file is not a theory spec, and a file that is not valid YAML
     is one if a top-level ``kind: theory`` line is in it (so its parse error comes from this
-    module's parser, with its line number, not from the deep-RL spec parser). It lives here,
-    not in `pglab.theory.study`, because importing `pglab.theory` turns on jax's float64
-    mode, which a deep-RL sweep in the same process must not get.
+    module's parser, with its line number, not from the deep-RL spec parser).
     """
     try:
         text = Path(path).read_text()

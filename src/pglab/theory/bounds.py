@@ -38,6 +38,7 @@ from pglab.theory.evaluation import (
 from pglab.theory.gradients import direct_gradient, softmax_gradient
 from pglab.theory.mdp import FiniteMDP
 from pglab.theory.methods import cpi_step_size
+from pglab.theory.precision import float64
 
 
 def _dtype(mdp: FiniteMDP):
@@ -70,6 +71,7 @@ def _count_gt(x):
 # Distribution mismatch
 # --------------------------------------------------------------------------------------
 
+@float64
 @jax.jit
 def mismatch_coefficient(mdp: FiniteMDP, mu=None, rho=None):
     """D_∞ = ‖d^{π*}_ρ / μ‖_∞ = max_s d^{π*}_ρ(s)/μ(s).
@@ -97,6 +99,7 @@ def mismatch_coefficient(mdp: FiniteMDP, mu=None, rho=None):
 # Agarwal et al.: projected gradient ascent, log barrier, NPG
 # --------------------------------------------------------------------------------------
 
+@float64
 @jax.jit
 def pga_step_size(mdp: FiniteMDP):
     """η = 1/β = (1−γ)³/(2γ|A|), β the smoothness of V^π(μ) in the direct parameterisation.
@@ -111,6 +114,7 @@ def pga_step_size(mdp: FiniteMDP):
                      jnp.inf)
 
 
+@float64
 @jax.jit
 def pga_iterations(mdp: FiniteMDP, eps, mu=None, rho=None):
     """Least T with T > 64γ|S||A| D_∞² / ((1−γ)⁶ ε²), Agarwal's count for projected GA.
@@ -128,6 +132,7 @@ def pga_iterations(mdp: FiniteMDP, eps, mu=None, rho=None):
     return _count_gt(64 * g * S * A * D**2 / ((1 - g) ** 6 * jnp.asarray(eps) ** 2))
 
 
+@float64
 @jax.jit
 def log_barrier_parameters(mdp: FiniteMDP, eps, mu=None, rho=None):
     """(λ, η) of Agarwal's Cor 5.3: λ = ε(1−γ)/(2D_∞), η = 1/β_λ, β_λ = 8γ/(1−γ)³ + 2λ/|S|.
@@ -144,6 +149,7 @@ def log_barrier_parameters(mdp: FiniteMDP, eps, mu=None, rho=None):
     return lam, 1.0 / beta
 
 
+@float64
 @jax.jit
 def log_barrier_iterations(mdp: FiniteMDP, eps, mu=None, rho=None):
     """Least T with T ≥ 320|S|²|A|² D_∞² / ((1−γ)⁶ ε²), Agarwal's count for log-barrier PG.
@@ -159,6 +165,7 @@ def log_barrier_iterations(mdp: FiniteMDP, eps, mu=None, rho=None):
     return jnp.ceil(320 * S**2 * A**2 * D**2 / ((1 - g) ** 6 * jnp.asarray(eps) ** 2))
 
 
+@float64
 @jax.jit
 def log_barrier_stationarity_gap_bound(mdp: FiniteMDP, lam, mu=None, rho=None):
     """(gradient threshold, gap bound) of Agarwal's Thm 5.2.
@@ -175,6 +182,7 @@ def log_barrier_stationarity_gap_bound(mdp: FiniteMDP, lam, mu=None, rho=None):
     return threshold, 2 * lam * D / (1 - mdp.gamma)
 
 
+@float64
 @jax.jit
 def npg_gap_bound(mdp: FiniteMDP, step_size, t):
     """V*(ρ) − V^{π_t}(ρ) ≤ log|A|/(η t) + 1/((1−γ)² t) for NPG from θ⁰ = 0, any ρ, t ≥ 1.
@@ -194,6 +202,7 @@ def npg_gap_bound(mdp: FiniteMDP, step_size, t):
     return jnp.where(t > 0, bound / safe, jnp.inf)
 
 
+@float64
 @jax.jit
 def npg_iterations(mdp: FiniteMDP, eps, step_size):
     """Least T ≥ 1 with `npg_gap_bound`(T) ≤ ε: ⌈(log|A|/η + 1/(1−γ)²)/ε⌉.
@@ -210,6 +219,7 @@ def npg_iterations(mdp: FiniteMDP, eps, step_size):
 # Mei et al.: softmax PG rates and the Łojasiewicz inequality
 # --------------------------------------------------------------------------------------
 
+@float64
 @jax.jit
 def softmax_pg_gap_bound(mdp: FiniteMDP, t, c, mu=None):
     """Mei's O(1/t) bound for softmax PG with η = (1−γ)³/8:
@@ -234,6 +244,7 @@ def softmax_pg_gap_bound(mdp: FiniteMDP, t, c, mu=None):
     return jnp.where(t > 0, const / jnp.where(t > 0, t, 1.0), jnp.inf)
 
 
+@float64
 @jax.jit
 def optimal_action_gap(mdp: FiniteMDP):
     """Δ* = min_s [Q*(s, a*(s)) − max_{a≠a*(s)} Q*(s, a)] over states with ≥ 2 allowed actions.
@@ -252,6 +263,7 @@ def optimal_action_gap(mdp: FiniteMDP):
     return jnp.min(gaps)
 
 
+@float64
 @jax.jit
 def softmax_pg_bandit_lower_bound(mdp: FiniteMDP, t):
     """Mei's bandit lower bound [M]: (π* − π_t)ᵀr ≥ Δ²/(6t) for large t, η ∈ (0, 1].
@@ -272,6 +284,7 @@ def softmax_pg_bandit_lower_bound(mdp: FiniteMDP, t):
     return delta**2 / (6 * t)
 
 
+@float64
 @jax.jit
 def softmax_pg_mdp_lower_bound(mdp: FiniteMDP, t):
     """Mei's MDP lower bound [M]: V*(μ) − V^{π_{θ_t}}(μ) ≥ (1−γ)⁵ (Δ*)² / (12 t) for large t.
@@ -286,6 +299,7 @@ def softmax_pg_mdp_lower_bound(mdp: FiniteMDP, t):
     return (1 - mdp.gamma) ** 5 * delta**2 / (12 * t)
 
 
+@float64
 @jax.jit
 def lojasiewicz(mdp: FiniteMDP, theta, mu=None, rho=None):
     """Both sides of Mei's non-uniform Łojasiewicz inequality, (lhs, rhs) with lhs ≥ rhs:
@@ -336,6 +350,7 @@ def _init_policy(mdp: FiniteMDP, init, init_is_policy: bool):
     return init if init_is_policy else softmax_policy(init, mdp)
 
 
+@float64
 @partial(jax.jit, static_argnames=('init_is_policy',))
 def entropy_npg_c1(mdp: FiniteMDP, tau, step_size, init=None, *, init_is_policy=False):
     """C₁ := ‖Q*_τ − Q^{(0)}_τ‖_∞ + 2τ(1 − ητ/(1−γ)) ‖log π*_τ − log π^{(0)}‖_∞.
@@ -360,6 +375,7 @@ def entropy_npg_c1(mdp: FiniteMDP, tau, step_size, init=None, *, init_is_policy=
     return q_err + 2 * tau * (1 - eta * tau / (1 - mdp.gamma)) * log_err
 
 
+@float64
 @partial(jax.jit, static_argnames=('init_is_policy',))
 def entropy_npg_bounds(mdp: FiniteMDP, tau, step_size, init=None, t=0, *,
                        init_is_policy=False) -> CenBounds:
@@ -394,6 +410,7 @@ def entropy_npg_bounds(mdp: FiniteMDP, tau, step_size, init=None, t=0, *,
     return CenBounds(c1 * mdp.gamma * decay, 2 * c1 / tau * decay, 3 * c1 * decay, c1, rate)
 
 
+@float64
 @partial(jax.jit, static_argnames=('target', 'init_is_policy'))
 def entropy_npg_iterations(mdp: FiniteMDP, tau, step_size, init=None, eps=1e-6, *,
                            target: str = "q", init_is_policy=False):
@@ -441,6 +458,7 @@ class CPIBound(NamedTuple):
     r_max: Any
 
 
+@float64
 @jax.jit
 def policy_advantage(mdp: FiniteMDP, pi, pi_prime, mu=None):
     """𝔸_{π,μ}(π') = E_{s~d^π_μ} E_{a~π'}[A_π(s,a)] in normalised units ((1−γ)× pglab's A).
@@ -453,6 +471,7 @@ def policy_advantage(mdp: FiniteMDP, pi, pi_prime, mu=None):
     return (1 - mdp.gamma) * jnp.sum(d[:, None] * pi_prime * a)
 
 
+@float64
 @jax.jit
 def cpi_improvement_lower_bound(mdp: FiniteMDP, pi, pi_prime=None, mu=None, alpha=None,
                                 r_max=None) -> CPIBound:
@@ -494,6 +513,7 @@ def cpi_improvement_lower_bound(mdp: FiniteMDP, pi, pi_prime=None, mu=None, alph
     return CPIBound(adv, alpha, eps, thm41, cor42, r_max)
 
 
+@float64
 @jax.jit
 def cpi_iterations(eps, r_max):
     """72R²/ε²: the most policy updates CPI makes before it stops (w.p. ≥ 1−δ).
@@ -508,6 +528,7 @@ def cpi_iterations(eps, r_max):
 # Checkable lemmas
 # --------------------------------------------------------------------------------------
 
+@float64
 @jax.jit
 def performance_difference(mdp: FiniteMDP, pi, pi_prime, start=None):
     """Both sides of the performance difference lemma, (lhs, rhs), equal in exact arithmetic:
@@ -528,6 +549,7 @@ def performance_difference(mdp: FiniteMDP, pi, pi_prime, start=None):
     return lhs, rhs
 
 
+@float64
 @jax.jit
 def gradient_domination(mdp: FiniteMDP, pi, mu, rho=None):
     """Agarwal's gradient domination for the direct parameterisation, (lhs, tight, loose):

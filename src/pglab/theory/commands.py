@@ -14,6 +14,7 @@ from rich.table import Table
 
 from pglab.io import write_csv
 from pglab.progress import progress_bar
+from pglab.theory.precision import float64
 
 Algo = Literal["pga", "softmax-pg", "log-barrier-pg", "npg", "entropy-npg", "cpi",
                "policy-iteration", "value-iteration", "reinforce", "sample-npg"]
@@ -81,6 +82,7 @@ class TheoryRun(MDPOptions):
     """no progress bar"""
 
 
+@float64
 def theory_run(cfg: TheoryRun) -> int:
     from pglab.theory.experiments import run_method
 
@@ -132,6 +134,7 @@ class TheoryCompare(MDPOptions):
     """no progress bar"""
 
 
+@float64
 def theory_compare(cfg: TheoryCompare) -> int:
     from pglab.theory.experiments import compare
     from pglab.theory.plots import plot_compare
@@ -236,6 +239,7 @@ class TheoryTwoState:
     """no progress display"""
 
 
+@float64
 def theory_hard(cfg: TheoryHard) -> int:
     from pglab.progress import status
     from pglab.theory import hard
@@ -264,6 +268,7 @@ def theory_hard(cfg: TheoryHard) -> int:
     return 0
 
 
+@float64
 def theory_lqr(cfg: TheoryLQR) -> int:
     from pglab.theory import lqr
 
@@ -289,6 +294,7 @@ def theory_lqr(cfg: TheoryLQR) -> int:
     return 0
 
 
+@float64
 def theory_two_state(cfg: TheoryTwoState) -> int:
     from pglab.progress import status
     from pglab.theory import paths

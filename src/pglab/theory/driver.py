@@ -18,6 +18,7 @@ import numpy as np
 from pglab.theory.evaluation import optimal, soft_optimal, softmax_policy
 from pglab.theory.methods import Hyper, Method, hyper, make_method
 from pglab.theory.mdp import FiniteMDP
+from pglab.theory.precision import float64
 
 
 class Trace(NamedTuple):
@@ -59,11 +60,12 @@ def _run(method: Method, iters: int, mdp: FiniteMDP, hp: Hyper, state, eps):
 @lru_cache(maxsize=None)
 def compiled_run(method_name: str, iters: int, **method_options):
     """The jitted `run(mdp, hp, state, eps) -> Trace` for one method and T; cached so repeated
-    calls (tests, sweeps) compile once. vmap it for sweeps."""
+    calls (tests, sweeps) compile once. vmap it for sweeps (inside `float64_scope()`)."""
     method = make_method(method_name, **method_options)
-    return jax.jit(partial(_run, method, iters))
+    return float64(jax.jit(partial(_run, method, iters)))
 
 
+@float64
 def run(method_name: str, mdp: FiniteMDP, iters: int, step_size=1.0, tau=0.1, lam=0.01,
         mu=None, eps=None, seed: int = 0, init_theta=None, **method_options) -> Trace:
     """Run `method_name` on `mdp` for at most `iters` updates (stop early once gap ≤ eps).
@@ -80,6 +82,7 @@ def run(method_name: str, mdp: FiniteMDP, iters: int, step_size=1.0, tau=0.1, la
     return compiled_run(method_name, int(iters), **method_options)(mdp, hp, state, eps_v)
 
 
+@float64
 def initial_state(method: Method, mdp: FiniteMDP, hp: Hyper, seed: int = 0, init_theta=None):
     state = method.init(mdp, hp, jax.random.key(seed))
     if init_theta is not None:
@@ -100,10 +103,12 @@ def iterations_to_eps(gaps, eps) -> int | None:
     return int(hit[0]) if hit.size else None
 
 
+@float64
 def soft_optimal_value(mdp: FiniteMDP, tau) -> float:
     return float(mdp.rho @ soft_optimal(mdp, tau)[0])
 
 
+@float64
 def run_chunked(method_name: str, mdp: FiniteMDP, iters: int, chunk: int = 10_000,
                 step_size=1.0, tau=0.1, lam=0.01, mu=None, eps=None, seed: int = 0,
                 init_theta=None, progress=None, **method_options) -> Trace:
@@ -146,6 +151,7 @@ def _compiled_sweep(method_name: str, iters: int, batch: str, **method_options):
         lambda x: one(mdp, x[0], x[1], eps), (hps, states)))
 
 
+@float64
 def run_sweep(method_name: str, mdp: FiniteMDP, iters: int, step_sizes, tau=0.1, lam=0.01,
               mu=None, eps=None, seeds=None, init_theta=None, batch: str = "auto",
               **method_options) -> Trace:
@@ -191,14 +197,15 @@ def trajectory_fn(method_name: str, iters: int, **method_options):
         _, (states, infos) = jax.lax.scan(body, state, None, length=iters + 1)
         return states, infos
 
-    return trajectory
+    return float64(trajectory)
 
 
 @lru_cache(maxsize=None)
 def compiled_trajectory(method_name: str, iters: int, **method_options):
-    return jax.jit(trajectory_fn(method_name, iters, **method_options))
+    return float64(jax.jit(trajectory_fn(method_name, iters, **method_options)))
 
 
+@float64
 def trajectory(method_name: str, mdp: FiniteMDP, iters: int, step_size=1.0, tau=0.1, lam=0.01,
                mu=None, seed: int = 0, init_theta=None, **method_options):
     """Every iterate of a run (see `trajectory_fn`); memory grows with iters × |state|."""

@@ -13,20 +13,24 @@ import jax.numpy as jnp
 from jax.scipy.special import logsumexp
 
 from pglab.theory.mdp import FiniteMDP
+from pglab.theory.precision import float64
 
 NEG_INF = -jnp.inf
 
 
+@float64
 def softmax_policy(theta, mdp: FiniteMDP):
     """π_θ(a|s) = exp θ_{s,a} / Σ_{a' allowed} exp θ_{s,a'}; masked actions get probability 0."""
     return jax.nn.softmax(jnp.where(mdp.mask, theta, NEG_INF), axis=-1)
 
 
+@float64
 def uniform_policy(mdp: FiniteMDP):
     m = mdp.mask.astype(mdp.P.dtype)
     return m / m.sum(-1, keepdims=True)
 
 
+@float64
 def policy_matrices(pi, mdp: FiniteMDP):
     """P_π[S, S] and r_π[S]."""
     P_pi = jnp.einsum("sa,sat->st", pi, mdp.P)
@@ -40,38 +44,45 @@ def _resolvent_solve(pi, mdp: FiniteMDP, b, transpose=False):
     return jnp.linalg.solve(M.T if transpose else M, b)
 
 
+@float64
 def v_pi(pi, mdp: FiniteMDP):
     """V^π [S] by one dense linear solve."""
     _, r_pi = policy_matrices(pi, mdp)
     return _resolvent_solve(pi, mdp, r_pi)
 
 
+@float64
 def q_from_v(v, mdp: FiniteMDP):
     """Q = r + γ P V; masked actions get the value 0 (they are never chosen)."""
     return jnp.where(mdp.mask, mdp.r + mdp.gamma * mdp.P @ v, 0.0)
 
 
+@float64
 def q_pi(pi, mdp: FiniteMDP):
     return q_from_v(v_pi(pi, mdp), mdp)
 
 
+@float64
 def advantage(pi, mdp: FiniteMDP):
     """A^π = Q^π − V^π, computed as Σ_b π_b (Q_a − Q_b) to avoid cancellation when π ≈ one-hot."""
     return pairwise_advantage(pi, q_pi(pi, mdp), mdp)
 
 
+@float64
 def visitation(pi, mdp: FiniteMDP, start=None):
     """Normalised discounted visitation d^π_start [S] (default start: ρ)."""
     start = mdp.rho if start is None else start
     return (1.0 - mdp.gamma) * _resolvent_solve(pi, mdp, start, transpose=True)
 
 
+@float64
 def value(pi, mdp: FiniteMDP, start=None):
     """V^π(start) = startᵀ V^π (default start: ρ)."""
     start = mdp.rho if start is None else start
     return start @ v_pi(pi, mdp)
 
 
+@float64
 def evaluate(pi, mdp: FiniteMDP, start=None, tau=0.0):
     """(V, Q, A, d_start) of π from one LU factorisation; the workhorse of the exact methods.
 
@@ -90,6 +101,7 @@ def evaluate(pi, mdp: FiniteMDP, start=None, tau=0.0):
     return v, q, pairwise_advantage(pi, q - tau * logpi, mdp), d
 
 
+@float64
 def pairwise_advantage(pi, z, mdp: FiniteMDP):
     """A(s,a) = Σ_b π(b|s)(z(s,a) − z(s,b)), which equals z − Σ_b π_b z_b exactly.
 
@@ -103,16 +115,19 @@ def pairwise_advantage(pi, z, mdp: FiniteMDP):
 
 # --- optimal control ---------------------------------------------------------------------
 
+@float64
 def greedy_policy(q, mdp: FiniteMDP):
     """Deterministic policy putting all mass on the first allowed argmax of q (ties: lowest index)."""
     a = jnp.argmax(jnp.where(mdp.mask, q, NEG_INF), axis=-1)
     return jax.nn.one_hot(a, mdp.num_actions, dtype=mdp.P.dtype)
 
 
+@float64
 def bellman_optimality(v, mdp: FiniteMDP):
     return jnp.max(jnp.where(mdp.mask, mdp.r + mdp.gamma * mdp.P @ v, NEG_INF), axis=-1)
 
 
+@float64
 def value_iteration(mdp: FiniteMDP, tol: float = 1e-12, max_iters: int = 100_000):
     """V* by value iteration until ‖V_{k+1} − V_k‖_∞ ≤ tol(1−γ)/(2γ) (so ‖V − V*‖ ≤ tol/2).
 
@@ -135,6 +150,7 @@ def value_iteration(mdp: FiniteMDP, tol: float = 1e-12, max_iters: int = 100_000
     return v, q, greedy_policy(q, mdp), k
 
 
+@float64
 def policy_iteration(mdp: FiniteMDP, pi0=None, max_iters: int = 10_000):
     """Howard's policy iteration: exact π* in finitely many steps.
 
@@ -164,6 +180,7 @@ def policy_iteration(mdp: FiniteMDP, pi0=None, max_iters: int = 10_000):
     return v, q_from_v(v, mdp), pi, k
 
 
+@float64
 @jax.jit
 def optimal(mdp: FiniteMDP):
     """(V*, Q*, π*) by policy iteration (exact up to the linear solve)."""
@@ -173,6 +190,7 @@ def optimal(mdp: FiniteMDP):
 
 # --- entropy regularisation (Cen et al.; Mei et al. §5) -----------------------------------
 
+@float64
 def entropy(pi):
     """Per-state Shannon entropy −Σ_a π log π [S] (0 log 0 = 0).
 
@@ -183,27 +201,32 @@ def entropy(pi):
     return -jnp.sum(jnp.where(pos, pi * jnp.log(jnp.where(pos, pi, 1.0)), 0.0), axis=-1)
 
 
+@float64
 def soft_v_pi(pi, mdp: FiniteMDP, tau):
     """V^π_τ = (I − γP_π)⁻¹ (r_π + τ H(π(·|s)))."""
     _, r_pi = policy_matrices(pi, mdp)
     return _resolvent_solve(pi, mdp, r_pi + tau * entropy(pi))
 
 
+@float64
 def soft_q_pi(pi, mdp: FiniteMDP, tau):
     """Q^π_τ = r + γ P V^π_τ."""
     return q_from_v(soft_v_pi(pi, mdp, tau), mdp)
 
 
+@float64
 def soft_value(pi, mdp: FiniteMDP, tau, start=None):
     start = mdp.rho if start is None else start
     return start @ soft_v_pi(pi, mdp, tau)
 
 
+@float64
 def soft_bellman(v, mdp: FiniteMDP, tau):
     q = jnp.where(mdp.mask, mdp.r + mdp.gamma * mdp.P @ v, NEG_INF)
     return tau * logsumexp(q / tau, axis=-1)
 
 
+@float64
 def soft_value_iteration(mdp: FiniteMDP, tau, tol: float = 1e-13, max_iters: int = 1_000_000):
     """Soft-optimal (V*_τ, Q*_τ, π*_τ) by V ← τ log Σ_a exp((r + γPV)/τ), a γ-contraction."""
     thresh = tol * (1.0 - mdp.gamma) / (2.0 * jnp.maximum(mdp.gamma, 1e-300))
@@ -228,4 +251,4 @@ def soft_value_iteration(mdp: FiniteMDP, tau, tol: float = 1e-13, max_iters: int
     return v, q, pi
 
 
-soft_optimal = jax.jit(soft_value_iteration)
+soft_optimal = float64(jax.jit(soft_value_iteration))

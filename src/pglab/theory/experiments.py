@@ -14,10 +14,12 @@ import numpy as np
 from pglab.theory import mdp as mdps
 from pglab.theory.driver import iterations_to_eps, run_chunked, soft_optimal_value
 from pglab.theory.methods import ALL_METHODS, EXACT_METHODS, default_step_size, make_method
+from pglab.theory.precision import float64
 
 MDP_NAMES = ("random", "bandit", "two-state", "chain", "hard")
 
 
+@float64
 def build_mdp(name: str, states: int | None = None, actions: int = 3, gamma: float = 0.9,
               seed: int = 0, chain_length: int = 6) -> mdps.FiniteMDP:
     """An MDP by name (see `MDP_NAMES`) or from a `.npz` path.
@@ -55,6 +57,7 @@ def _finite_or_none(x):
     return x if math.isfinite(x) else None
 
 
+@float64
 def run_method(mdp: mdps.FiniteMDP, algo: str, iters: int, step_size: float | None = None,
                tau: float = 0.1, lam: float = 0.01, eps: float | None = None, seed: int = 0,
                init_theta=None, progress: Callable[[int, int], None] | None = None,
@@ -127,6 +130,7 @@ def _min_optimal_action_prob(mdp, step_size, iters):
     return np.minimum.accumulate(p)
 
 
+@float64
 def bound_curve(algo: str, mdp: mdps.FiniteMDP, t: np.ndarray, rec: dict, eps: float) -> dict:
     """The theorem's gap bound at iteration counts `t` for one method, and its iteration count
     for `eps`. Returns {"name", "t", "gap", "iterations_for_eps", "kind"}; kind "min" means
@@ -186,6 +190,7 @@ def bound_curve(algo: str, mdp: mdps.FiniteMDP, t: np.ndarray, rec: dict, eps: f
     raise ValueError(f"no bound for {algo!r}")
 
 
+@float64
 def compare(mdp: mdps.FiniteMDP, iters: int = 10_000, eps: float = 1e-2,
             tau: float | None = None, lam: float | None = None,
             methods: tuple[str, ...] = EXACT_METHODS,
@@ -250,6 +255,7 @@ def compare(mdp: mdps.FiniteMDP, iters: int = 10_000, eps: float = 1e-2,
 PAIRS = (("softmax-pg", "reinforce"), ("npg", "sample-npg"))
 
 
+@float64
 def exact_vs_sampled(mdp: mdps.FiniteMDP, iters: int = 2000, step_sizes=(0.1, 0.01),
                      seeds: tuple[int, ...] = (0, 1, 2), episodes: int = 16,
                      horizon: int = 100, eps: float = 0.1) -> dict:

@@ -14,19 +14,23 @@ from __future__ import annotations
 import jax.numpy as jnp
 from pglab.theory.evaluation import evaluate, softmax_policy
 from pglab.theory.mdp import FiniteMDP
+from pglab.theory.precision import float64
 
 
+@float64
 def softmax_term(pi, adv, d, gamma):
     """d(s) π(a|s) A(s,a)/(1−γ): the softmax policy gradient from evaluated quantities."""
     return d[:, None] * pi * adv / (1.0 - gamma)
 
 
+@float64
 def barrier_term(pi, mdp: FiniteMDP, lam):
     """Gradient of −λ E_{s~Unif} KL(Unif_{A_s} ‖ π_θ(·|s)) in the logits: (λ/|S|)(1/|A_s| − π)."""
     n = allowed_count(mdp)
     return jnp.where(mdp.mask, (lam / mdp.num_states) * (1.0 / n - pi), 0.0)
 
 
+@float64
 def barrier_kl(pi, mdp: FiniteMDP):
     """E_{s~Unif(S)} KL(Unif_{A_s} ‖ π(·|s))."""
     n = allowed_count(mdp)
@@ -35,17 +39,20 @@ def barrier_kl(pi, mdp: FiniteMDP):
     return jnp.mean(kl)
 
 
+@float64
 def direct_gradient(pi, mdp: FiniteMDP, mu):
     """∂V^π(μ)/∂π(a|s) = d^π_μ(s) Q^π(s,a)/(1−γ)."""
     _, q, _, d = evaluate(pi, mdp, mu)
     return direct_term(q, d, mdp)
 
 
+@float64
 def direct_term(q, d, mdp: FiniteMDP):
     """d(s) Q(s,a)/(1−γ): the direct-parameterisation gradient from evaluated quantities."""
     return jnp.where(mdp.mask, d[:, None] * q / (1.0 - mdp.gamma), 0.0)
 
 
+@float64
 def softmax_gradient(theta, mdp: FiniteMDP, mu):
     """∂V^{π_θ}(μ)/∂θ_{s,a} = d^{π_θ}_μ(s) π_θ(a|s) A^{π_θ}(s,a)/(1−γ)  (Agarwal Lemma C.1)."""
     pi = softmax_policy(theta, mdp)
@@ -53,11 +60,13 @@ def softmax_gradient(theta, mdp: FiniteMDP, mu):
     return softmax_term(pi, a, d, mdp.gamma)
 
 
+@float64
 def allowed_count(mdp: FiniteMDP):
     """|A_s|: the number of allowed actions in each state [S, 1]."""
     return mdp.mask.sum(-1, keepdims=True).astype(mdp.P.dtype)
 
 
+@float64
 def log_barrier_objective(theta, mdp: FiniteMDP, mu, lam):
     """L_λ(θ) = V^{π_θ}(μ) − λ E_{s~Unif(S)} KL(Unif_{A_s} ‖ π_θ(·|s)).
 
@@ -68,6 +77,7 @@ def log_barrier_objective(theta, mdp: FiniteMDP, mu, lam):
     return mu @ v - lam * barrier_kl(pi, mdp)
 
 
+@float64
 def log_barrier_gradient(theta, mdp: FiniteMDP, mu, lam):
     """∇L_λ = d_μ π A/(1−γ) + (λ/|S|)(1/|A_s| − π)  (theory.md §1(c))."""
     pi = softmax_policy(theta, mdp)
@@ -75,6 +85,7 @@ def log_barrier_gradient(theta, mdp: FiniteMDP, mu, lam):
     return softmax_term(pi, a, d, mdp.gamma) + barrier_term(pi, mdp, lam)
 
 
+@float64
 def entropy_softmax_gradient(theta, mdp: FiniteMDP, mu, tau):
     """∂Ṽ^{π_θ}(μ)/∂θ_{s,a} = d_μ(s) π(a|s) Ã(s,a)/(1−γ)  (Mei et al. §5)."""
     pi = softmax_policy(theta, mdp)
@@ -82,6 +93,7 @@ def entropy_softmax_gradient(theta, mdp: FiniteMDP, mu, tau):
     return softmax_term(pi, adv, d, mdp.gamma)
 
 
+@float64
 def fisher_softmax(theta, mdp: FiniteMDP, start):
     """F_ρ(θ) = E_{s~d_ρ} E_{a~π}[∇log π ∇log πᵀ], as a dense [SA, SA] matrix (Agarwal §5.3).
 

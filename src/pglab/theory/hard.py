@@ -38,6 +38,7 @@ from scipy.linalg.lapack import dgetrf as _getrf, dgetrs as _getrs
 
 from pglab.theory.evaluation import evaluate, softmax_policy
 from pglab.theory.mdp import FiniteMDP
+from pglab.theory.precision import float64
 
 A0, A1, A2 = 0, 1, 2
 NUM_ACTIONS = 3
@@ -325,6 +326,7 @@ def _class_weights(params: HardParams, sizes: dict | None) -> np.ndarray:
     return w
 
 
+@float64
 def hard_mdp(params: HardParams, sizes: dict | None = None) -> tuple[FiniteMDP, HardLayout]:
     """The exactly lumped MDP of Li et al. §3 (M_modified of Step 7 if `params.modified`).
 
@@ -400,6 +402,7 @@ def lemma1_optimal_values(params: HardParams, layout: HardLayout) -> np.ndarray:
     return v
 
 
+@float64
 def unlumped_hard_mdp(params: HardParams, sizes: dict) -> tuple[FiniteMDP, np.ndarray]:
     """The same MDP with every class expanded into its members (integer `sizes`; for tests).
 
@@ -434,6 +437,7 @@ def inverse_weights(layout: HardLayout) -> np.ndarray:
     return np.where(w > 0, 1.0 / np.where(w > 0, w, 1.0), 0.0)
 
 
+@float64
 def per_state_gradient(theta, mdp: FiniteMDP, inv_w):
     """One unlumped member's softmax gradient d_μ(member) π A/(1−γ), d_μ(member) = d_μ(class)/n.
 
@@ -453,6 +457,7 @@ def per_state_gradient(theta, mdp: FiniteMDP, inv_w):
     return (d * inv_w)[:, None] * pi * a / (1.0 - mdp.gamma)
 
 
+@float64
 def softmax_pg_step_lumped(theta, mdp: FiniteMDP, inv_w, step_size):
     """θ ← θ + η·`per_state_gradient`: one unlumped softmax-PG iteration, on the lumped MDP.
 
@@ -462,6 +467,7 @@ def softmax_pg_step_lumped(theta, mdp: FiniteMDP, inv_w, step_size):
     return theta + step_size * per_state_gradient(theta, mdp, inv_w)
 
 
+@float64
 def npg_step(theta, mdp: FiniteMDP, step_size=1.0):
     """θ ← θ + η A/(1−γ). A is a per-state quantity, so this *is* the unlumped NPG update.
 
@@ -542,6 +548,7 @@ class Problem:
     step_size: float
 
 
+@float64
 def make_problem(params: HardParams, sizes: dict | None = None) -> Problem:
     """Build the lumped MDP (see `hard_mdp`; `sizes` overrides the class sizes) and V*."""
     mdp, lay = hard_mdp(params, sizes)
@@ -614,6 +621,7 @@ def _discrete_pg_loop(theta0, mdp, inv_w, vstar, keys, taus, eta, iters, mean_ep
     return t - 1, theta, cross, tm, tx
 
 
+@float64
 def discrete_pg_crossing_times(params: HardParams | Problem, iters: int,
                                step_size: float | None = None, mean_eps: float = MEAN_GAP_EPS,
                                max_eps: float = MAX_GAP_EPS, theta0=None) -> Crossings:
@@ -651,6 +659,7 @@ def discrete_pg_crossing_times(params: HardParams | Problem, iters: int,
                      opt(tx), int(t), eta, {"theta": np.asarray(theta)})
 
 
+@float64
 def npg_iterations(params: HardParams | Problem, iters: int = 10_000, step_size: float = 1.0,
                    mean_eps: float = MEAN_GAP_EPS, max_eps: float = MAX_GAP_EPS) -> Crossings:
     """NPG θ ← θ + η A/(1−γ), η = 1, θ⁰ = 0, on the same instance; records as softmax PG.
@@ -859,6 +868,7 @@ class _FlowSystem:
         return out
 
 
+@float64
 def flow_crossing_times(params: HardParams | Problem, taus=None, t_max: float = 1e80,
                         rtol: float = 1e-6, atol: float = 1e-8, step_size: float | None = None,
                         mean_eps: float = MEAN_GAP_EPS, max_eps: float = MAX_GAP_EPS,
@@ -1028,6 +1038,7 @@ def _row(group: str, params: HardParams, pg: Crossings, npg: Crossings, regime=N
     }
 
 
+@float64
 def hard_validation(rtol: float = 1e-6, step_multipliers=(1.0, 8.0),
                     progress: Callable[[str], None] | None = None) -> list[dict]:
     """Flow vs discrete softmax PG on the tiny relaxed instance (H = 4, class sizes 1).
@@ -1062,6 +1073,7 @@ def hard_validation(rtol: float = 1e-6, step_multipliers=(1.0, 8.0),
     return rows
 
 
+@float64
 def hard_study(H_values=(6, 8, 10), regimes=("pre-asymptotic", "theorem"),
                sweep_H: int | None = None,
                sweep_num_states=(1e7, 1e8, 1e9, 1e10, 1e11, 1e12),

@@ -37,6 +37,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from pglab.theory.precision import float64
+
 _FIELDS = ("A", "B", "Q", "R", "gamma", "m0")
 
 
@@ -131,6 +133,7 @@ def _discounts(lqr: ScalarLQR, horizon: int, dtype):
     return lqr.gamma ** jnp.arange(horizon, dtype=dtype)
 
 
+@float64
 @partial(jax.jit, static_argnames="horizon")
 def second_moment(lqr: ScalarLQR, k, sigma, horizon: int | None = None):
     """M = Σ_{t<horizon} γ^t E[x_t²]; infinite horizon: (m₀ + γB²σ²/(1−γ))/(1 − γa²), +inf if
@@ -144,6 +147,7 @@ def second_moment(lqr: ScalarLQR, k, sigma, horizon: int | None = None):
     return jnp.where(denom > 0, num / jnp.where(denom > 0, denom, 1.0), jnp.inf)
 
 
+@float64
 @partial(jax.jit, static_argnames="horizon")
 def lqr_return(lqr: ScalarLQR, k, sigma, horizon: int | None = None):
     """J(k, σ) = E[Σ_{t<horizon} γ^t r_t]; infinite horizon: −(Q + Rk²)M − Rσ²/(1−γ).
@@ -161,6 +165,7 @@ def lqr_return(lqr: ScalarLQR, k, sigma, horizon: int | None = None):
     return -(lqr.Q + lqr.R * k**2) * M - noise_cost
 
 
+@float64
 @partial(jax.jit, static_argnames="horizon")
 def lqr_gradient(lqr: ScalarLQR, k, sigma, horizon: int | None = None):
     """(∂J/∂k, ∂J/∂σ) [2].
@@ -187,6 +192,7 @@ def lqr_gradient(lqr: ScalarLQR, k, sigma, horizon: int | None = None):
     return jnp.where(denom > 0, jnp.stack([dk, ds]), jnp.nan)
 
 
+@float64
 @partial(jax.jit, static_argnames="horizon")
 def lqr_fisher(lqr: ScalarLQR, k, sigma, horizon: int | None = None):
     """Unnormalised discounted Fisher F = Σ_{t<horizon} γ^t E[∇log π ∇log πᵀ] [2, 2].
@@ -203,6 +209,7 @@ def lqr_fisher(lqr: ScalarLQR, k, sigma, horizon: int | None = None):
     return jnp.diag(jnp.stack([M / sigma**2, 2.0 * steps / sigma**2 * jnp.ones_like(M)]))
 
 
+@float64
 @jax.jit
 def natural_gradient(lqr: ScalarLQR, k, sigma):
     """F⁻¹∇J [2] with the unnormalised Fisher of `lqr_fisher` (infinite horizon).
@@ -218,6 +225,7 @@ def natural_gradient(lqr: ScalarLQR, k, sigma):
     return jnp.stack([sigma**2 / M * g[0], sigma**2 * (1.0 - lqr.gamma) / 2.0 * g[1]])
 
 
+@float64
 @jax.jit
 def riccati(lqr: ScalarLQR):
     """The stabilising root p of the scalar discounted Riccati equation
@@ -239,6 +247,7 @@ def riccati(lqr: ScalarLQR):
     return jnp.where(b > 0, small_b, big)
 
 
+@float64
 @jax.jit
 def optimal_gain(lqr: ScalarLQR):
     """k* = −γABp/(R + γB²p) with p from `riccati`; it maximises J(k, σ) for every σ.
@@ -254,6 +263,7 @@ def optimal_gain(lqr: ScalarLQR):
 # Monte Carlo estimators (the tests' independent checks of the closed forms)
 # --------------------------------------------------------------------------------------
 
+@float64
 def rollouts(lqr: ScalarLQR, k, sigma, key, episodes: int, horizon: int):
     """Sample `episodes` trajectories of length `horizon`, x₀ ~ N(0, m₀).
 
@@ -278,6 +288,7 @@ def _mean_and_se(samples):
     return samples.mean(0), samples.std(0, ddof=1) / jnp.sqrt(n)
 
 
+@float64
 @partial(jax.jit, static_argnames=("episodes", "horizon"))
 def mc_return(lqr: ScalarLQR, k, sigma, key, episodes: int = 20_000, horizon: int = 100):
     """Monte Carlo J: mean and standard error of Σ_{t<horizon} γ^t r_t over episodes.
@@ -294,6 +305,7 @@ def _scores(x, e, k, sigma):
     return e * x / sigma**2, (e**2 - sigma**2) / sigma**3
 
 
+@float64
 @partial(jax.jit, static_argnames=("episodes", "horizon"))
 def reinforce_gradient_mc(lqr: ScalarLQR, k, sigma, key, episodes: int = 20_000,
                           horizon: int = 100):
@@ -313,6 +325,7 @@ def reinforce_gradient_mc(lqr: ScalarLQR, k, sigma, key, episodes: int = 20_000,
     return _mean_and_se(per_episode)
 
 
+@float64
 @partial(jax.jit, static_argnames=("episodes", "horizon"))
 def fisher_mc(lqr: ScalarLQR, k, sigma, key, episodes: int = 20_000, horizon: int = 100):
     """Monte Carlo F = Σ_{t<horizon} γ^t E[∇log π ∇log πᵀ]: mean [2, 2] and standard error [2, 2].
@@ -391,6 +404,7 @@ def _path(lqr, k0, sigma0, step_length, sigma_min, *, kind: str, steps: int, nor
     return n, reason, ks, ss, lqr_return(lqr, ks, ss)
 
 
+@float64
 def gradient_path(lqr: ScalarLQR, k0: float, sigma0: float, kind: str = "vanilla",
                   step_length: float = 0.05, steps: int = 2000, sigma_min: float = 1e-3,
                   normalise: bool = True) -> LQRPath:
@@ -439,6 +453,7 @@ class LQRComparison(NamedTuple):
     J_star: float
 
 
+@float64
 def lqr_comparison(lqr: ScalarLQR | None = None, k0: float = -0.2, sigma0: float = 1.0,
                    step_length: float = 0.05, steps: int = 2000, sigma_min: float = 1e-3,
                    normalise: bool = True) -> LQRComparison:
@@ -471,6 +486,7 @@ def summary_lines(result: LQRComparison) -> list[str]:
 # Plot
 # --------------------------------------------------------------------------------------
 
+@float64
 def contour_grid(lqr: ScalarLQR, ks: np.ndarray, sigmas: np.ndarray
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(k, σ, J) meshes around the visited gains ``ks`` and stds ``sigmas``, for contours of

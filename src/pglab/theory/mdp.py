@@ -2,7 +2,8 @@
 
 A `FiniteMDP` is a JAX pytree, so functions of an MDP can be jitted and vmapped over a batch
 of MDPs of one shape. Validation runs once, when a user builds one from concrete arrays;
-the pytree round trip inside jit/vmap bypasses it.
+the pytree round trip inside jit/vmap bypasses it. Its arrays are float64 wherever it is
+built (the constructor runs in the lab's float64 scope).
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from pglab.io import atomic_write
+from pglab.theory.precision import float64
 
 PROB_TOL = 1e-8
 
@@ -42,6 +44,7 @@ class FiniteMDP:
         ValueError: naming the field and what is wrong with it.
     """
 
+    @float64
     def __init__(self, P, r, gamma, rho, mask=None):
         P = np.asarray(P, dtype=np.float64)
         r = np.asarray(r, dtype=np.float64)

@@ -25,6 +25,7 @@ from pglab.theory import sampled
 from pglab.theory.evaluation import evaluate, greedy_policy, softmax_policy, uniform_policy
 from pglab.theory.gradients import barrier_kl, barrier_term, direct_term, softmax_term
 from pglab.theory.mdp import FiniteMDP
+from pglab.theory.precision import float64
 
 
 class Hyper(NamedTuple):
@@ -40,6 +41,7 @@ class Hyper(NamedTuple):
     mu: Any
 
 
+@float64
 def hyper(mdp: FiniteMDP, step_size=1.0, tau=0.1, lam=0.01, mu=None) -> Hyper:
     mu = mdp.rho if mu is None else jnp.asarray(mu, dtype=mdp.P.dtype)
     f = lambda x: jnp.asarray(x, dtype=mdp.P.dtype)  # noqa: E731
@@ -61,6 +63,7 @@ def _info(value, objective=None):
 
 # --- the direct parameterisation -------------------------------------------------------
 
+@float64
 def project_simplex(y, mask):
     """Euclidean projection of each row of y onto the simplex over its allowed actions.
 
@@ -167,6 +170,7 @@ def _entropy_npg():
 
 # --- conservative policy iteration and the references -----------------------------------
 
+@float64
 def cpi_step_size(policy_advantage_normalised, r_max, gamma):
     """Kakade & Langford (2002) Cor 4.2: α = (1−γ)𝔸/(4R), clipped to [0, 1].
 
@@ -259,14 +263,17 @@ def make_method(name: str, episodes: int = 16, horizon: int = 100, baseline: boo
         damping: ridge added to the sampled Fisher before solving (sample-npg).
     """
     if name in _BUILDERS:
-        return _BUILDERS[name]()
-    if name == "reinforce":
+        method = _BUILDERS[name]()
+    elif name == "reinforce":
         step = sampled.reinforce_step(episodes, horizon, baseline)
-        return Method(name, sampled.init_state, step, _softmax_pi, sampled=True)
-    if name == "sample-npg":
+        method = Method(name, sampled.init_state, step, _softmax_pi, sampled=True)
+    elif name == "sample-npg":
         step = sampled.sample_npg_step(episodes, horizon, damping, baseline)
-        return Method(name, sampled.init_state, step, _softmax_pi, sampled=True)
-    raise ValueError(f"unknown method {name!r}; choose one of {', '.join(ALL_METHODS)}")
+        method = Method(name, sampled.init_state, step, _softmax_pi, sampled=True)
+    else:
+        raise ValueError(f"unknown method {name!r}; choose one of {', '.join(ALL_METHODS)}")
+    return method._replace(init=float64(method.init), step=float64(method.step),
+                           policy=float64(method.policy))
 
 
 def default_step_size(name: str, mdp: FiniteMDP, tau: float = 0.1, lam: float = 0.01) -> float:

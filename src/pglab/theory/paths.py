@@ -31,6 +31,7 @@ from pglab.theory.evaluation import optimal, softmax_policy, value
 from pglab.theory.plots import save_figure
 from pglab.theory.mdp import FiniteMDP, two_state, two_state_initial_logits
 from pglab.theory.methods import Hyper, hyper, make_method
+from pglab.theory.precision import float64
 
 METHODS = ("softmax-pg", "npg")
 LABELS = {"softmax-pg": "softmax PG", "npg": "NPG"}
@@ -51,6 +52,7 @@ def _compiled_trace(method_name: str, iters: int):
     return jax.jit(jax.vmap(trace, in_axes=(None, hp_axes, None)))
 
 
+@float64
 def policy_trace(method_name: str, mdp: FiniteMDP, iters: int, step_sizes, mu=None,
                  init_theta=None):
     """Run an exact method for `iters` updates per step size, recording π_t for t = 0..iters.
@@ -121,6 +123,7 @@ def _mu(mdp: FiniteMDP, mu):
     return mu
 
 
+@float64
 def two_state_comparison(step_sizes=(0.01, 0.1, 1.0), iters: int = 100_000, mu="rho",
                          tol: float = 0.01, methods=METHODS,
                          mdp: FiniteMDP | None = None, init_theta=None) -> TwoStateComparison:

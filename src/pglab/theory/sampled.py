@@ -17,13 +17,16 @@ import jax.numpy as jnp
 
 from pglab.theory.evaluation import evaluate, softmax_policy
 from pglab.theory.mdp import FiniteMDP
+from pglab.theory.precision import float64
 
 
+@float64
 def init_state(mdp: FiniteMDP, hp, key):
     return {"theta": jnp.zeros(mdp.r.shape, mdp.P.dtype), "key": key,
             "baseline": jnp.zeros(mdp.num_states, mdp.P.dtype)}
 
 
+@float64
 def rollouts(key, pi, mdp: FiniteMDP, start, episodes: int, horizon: int):
     """Sample trajectories under π from s₀ ~ start.
 
@@ -47,6 +50,7 @@ def rollouts(key, pi, mdp: FiniteMDP, start, episodes: int, horizon: int):
     return jax.vmap(episode)(s0, jax.random.split(kt, episodes))
 
 
+@float64
 def rewards_to_go(rewards, gamma):
     """G_t = Σ_{k≥t} γ^{k−t} r_k along the last axis (truncated at the horizon)."""
     def back(g, r):
@@ -78,6 +82,7 @@ def _batch(key, theta, mdp: FiniteMDP, mu, episodes, horizon, baseline):
     return grad, states, g, s1, psi, disc
 
 
+@float64
 def reinforce_gradient(key, theta, mdp: FiniteMDP, mu, episodes, horizon, baseline=None):
     """ĝ = (1/N) Σ_n Σ_t γ^t ∇log π(a_t|s_t) (G_t − b(s_t)), an estimate of ∇_θ V^{π_θ}(μ).
 
@@ -87,6 +92,7 @@ def reinforce_gradient(key, theta, mdp: FiniteMDP, mu, episodes, horizon, baseli
     return grad, states, g
 
 
+@float64
 def update_baseline(b, states, g, mdp: FiniteMDP, rate: float):
     """b(s) ← b(s) + rate·(mean of the batch's returns from s − b(s)) for visited s.
 
@@ -111,9 +117,10 @@ def reinforce_step(episodes: int, horizon: int, use_baseline: bool, baseline_rat
         return ({"theta": theta + hp.step_size * grad, "key": key, "baseline": b},
                 {"value": mdp.rho @ v, "objective": mdp.rho @ v})
 
-    return step
+    return float64(step)
 
 
+@float64
 def sample_npg_direction(key, theta, mdp: FiniteMDP, mu, episodes, horizon, damping,
                          baseline=None, return_batch: bool = False):
     """(F̂ + damping·I)⁻¹ ĝ with the Fisher estimated from the same rollouts as the gradient.
@@ -147,4 +154,4 @@ def sample_npg_step(episodes: int, horizon: int, damping: float, use_baseline: b
         return ({"theta": theta + hp.step_size * direction, "key": key, "baseline": b},
                 {"value": mdp.rho @ v, "objective": mdp.rho @ v})
 
-    return step
+    return float64(step)

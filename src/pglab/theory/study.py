@@ -76,6 +76,7 @@ from pglab.runner.plan import create_sweep_dir, read_plan
 from pglab.runner.spec import (_NAME, SpecError, _mapping, _positive_int, _thin, _unknown,
                                _Where, is_theory_spec, load_yaml, read_spec_text)
 from pglab.theory.methods import EXACT_METHODS, SAMPLED_METHODS
+from pglab.theory.precision import float64
 
 __all__ = ["SpecError", "StepSize", "MethodSpec", "TheoryStudy", "Cell", "parse_theory_study",
            "load_theory_study", "is_theory_spec", "scaled_theory_study", "cells",
@@ -528,6 +529,7 @@ def _cell_params(method: MethodSpec, mdp, eps: float) -> dict:
             "eta_theory": default_step_size(method.name, mdp, tau, lam_theory)}
 
 
+@float64
 def entropy_npg_unregularised_iterations(mdp, tau: float, eta: float, eps: float) -> float:
     """Updates after which Cen et al.'s Thm 1 guarantees V*(ρ) − V^{π_k}(ρ) ≤ ε (from θ⁰ = 0).
 
@@ -600,6 +602,7 @@ def log_grid(iters: int, points: int = TRACE_POINTS) -> np.ndarray:
     return np.unique(np.concatenate([[0], grid[grid <= iters]]))
 
 
+@float64
 def run_cell(study: TheoryStudy, cell: Cell) -> tuple[list[dict], list[dict]]:
     """Run one cell: (results rows, trace rows), one of each per step size."""
     from pglab.theory.driver import iterations_to_eps, run_sweep
@@ -665,6 +668,7 @@ def _resolve_scale(study: TheoryStudy, scale: float) -> TheoryStudy:
                      f"passed; pass the unscaled study or the same scale")
 
 
+@float64
 def run_theory_study(study: TheoryStudy, out_dir: str | Path, scale: float = 1.0,
                      quiet: bool = False) -> Path:
     """Run every unfinished cell of ``study`` into ``out_dir``; returns ``out_dir``.
