@@ -134,8 +134,10 @@ def main() -> int:
             batch = aimed[i:i + args.batch]
             results += [("aimed", o) for o in h.kill_cases(batch)]
             _progress(results, t0)
+        # One family per trial: runs of one length, so that one random instant finds most
+        # of them mid-run.
         families = ["td3", "ppo", "td3x2"]
-        plan = [families[k % 3] for k in range(args.random)]
+        plan = sorted((families[k % 3] for k in range(args.random)), key=families.index)
         for i in range(0, len(plan), 10):
             results += [("random", o) for o in h.random_kills(plan[i:i + 10])]
             _progress(results, t0)

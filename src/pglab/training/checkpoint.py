@@ -140,7 +140,7 @@ def write_checkpoint(root: str | os.PathLike, step: int, files: dict[str, Any]) 
     except BaseException:
         if aside is not None and not final.exists():
             try:
-                os.replace(aside, final)   # the replaced checkpoint is still good: keep it
+                os.replace(aside, final)   # a failed write leaves what was there before
                 aside = None
             except OSError:
                 pass
