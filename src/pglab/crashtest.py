@@ -537,7 +537,10 @@ class Harness:
 
 def _serve() -> int:
     """The runner: JSON requests on stdin, one JSON reply per line on the original stdout."""
+    from pglab.runtime import configure_cpu
     from pglab.training import train
+
+    configure_cpu()   # what the `pglab` command runs with, so the same programs compile
 
     replies = os.fdopen(os.dup(1), "w")
     os.dup2(2, 1)    # whatever training prints goes to stderr, not into the replies
@@ -578,8 +581,10 @@ def _serve() -> int:
 def _trial(path: str) -> int:
     """A trial: train the cases of ``path`` in threads until the kill (see the module doc)."""
     from pglab import faults
+    from pglab.runtime import configure_cpu
     from pglab.training import train
 
+    configure_cpu()
     plan = json.loads(Path(path).read_text())
     report = os.open(plan["report"], os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
     events: queue.SimpleQueue = queue.SimpleQueue()
