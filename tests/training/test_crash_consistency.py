@@ -94,9 +94,6 @@ def test_a_killed_sweep_s_workers_die_with_it_and_the_rerun_finishes_every_run(h
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="pglab.runner.plan.create_sweep_dir refuses a directory "
-                   "holding a half-made claim (a stale .sweep.yaml/.plan.json temporary, or "
-                   "sweep.yaml without plan.json); the fix belongs in plan.py")
 def test_a_sweep_killed_while_claiming_its_directory_reruns(harness):
     # Killed with sweep.yaml written and plan.json not yet (the long version also kills it
     # inside sweep.yaml's write).

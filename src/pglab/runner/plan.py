@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from pglab.config import config_to_dict
-from pglab.io import atomic_write
+from pglab.io import atomic_write, is_temporary
 from pglab.runner.spec import SpecError, SweepSpec, grid_name, grid_points, resolve
 
 __all__ = ["Group", "Plan", "expand", "write_plan", "estimate_seconds", "RATES"]
@@ -158,11 +158,24 @@ def read_plan(out: Path) -> dict | None:
 
 def create_sweep_dir(out: Path, spec_text: str, plan_json: dict) -> None:
     """Make ``out`` a sweep directory (sweep.yaml, then plan.json); one holding anything
-    else is refused, so nothing of it is touched."""
+    else is refused, so nothing of it is touched.
+
+    A claim killed half-way is finished instead: the temporary files of its atomic writes
+    are removed, and a lone sweep.yaml holding this very spec is the first of its two
+    writes."""
     out = Path(out)
-    if out.exists() and any(out.iterdir()):
-        raise SpecError(f"{out} exists and is not a sweep directory (no plan.json); "
-                        f"choose an empty or new --out")
+    if out.exists():
+        entries = list(out.iterdir())
+        half_made = [p for p in entries if p.is_file() and (
+            is_temporary(p.name, "sweep.yaml") or is_temporary(p.name, "plan.json"))]
+        rest = [p for p in entries if p not in half_made]
+        own_spec = len(rest) == 1 and rest[0].name == "sweep.yaml" and rest[0].is_file() \
+            and rest[0].read_text() == spec_text
+        if rest and not own_spec:
+            raise SpecError(f"{out} exists and is not a sweep directory (no plan.json); "
+                            f"choose an empty or new --out")
+        for p in half_made:
+            p.unlink()
     out.mkdir(parents=True, exist_ok=True)
     atomic_write(out / "sweep.yaml", spec_text)
     atomic_write(out / "plan.json", json.dumps(plan_json, indent=2) + "\n")
