@@ -1,13 +1,32 @@
 """Shared fixtures. Kept generic: small MDPs of one fixed shape, so jitted code compiles once."""
 
 import os
+import sys
 
 # Pin each test process to one CPU before JAX starts its CPU client. jaxlib 0.10.2's CPU
 # runtime occasionally never finishes a program when its thread pool has several workers
 # (seen here twice: every worker asleep, the caller waiting; also reported upstream, e.g.
 # PyAutoFit#1530, where a pool of one never hung). With `pytest -n 2` each worker gets its
 # own core, so the suite still uses both.
-if hasattr(os, "sched_setaffinity"):
+def _xdist_controller() -> bool:
+    """Whether this process is pytest-xdist's controller (``-n N``, N > 0): it imports this
+    file too, and the workers it starts inherit its affinity."""
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        return False
+    args = sys.argv[1:] + os.environ.get("PYTEST_ADDOPTS", "").split()
+    for i, a in enumerate(args):
+        if a in ("-n", "--numprocesses"):
+            return i + 1 < len(args) and args[i + 1] != "0"
+        if a.startswith("--numprocesses="):
+            return a.split("=", 1)[1] != "0"
+        if a.startswith("-n") and not a.startswith("--") and len(a) > 2:
+            return a[2:] != "0"
+    return False
+
+
+# Pinning the controller would put every worker on its CPU: it stays unpinned (it runs no
+# tests), and each worker (or a plain run) takes its own CPU.
+if hasattr(os, "sched_setaffinity") and not _xdist_controller():
     _cpus = sorted(os.sched_getaffinity(0))
     _worker = os.environ.get("PYTEST_XDIST_WORKER", "gw0")
     _index = int(_worker[2:]) if _worker[2:].isdigit() else 0

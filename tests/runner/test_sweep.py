@@ -113,8 +113,8 @@ def _wait_for(predicate, timeout=240):
 def test_killed_sweep_rerun_equals_an_uninterrupted_sweep(tmp_path):
     spec = tmp_path / "tiny.yaml"
     spec.write_text(SPEC)
-    # The reference is an uninterrupted sweep by the CLI in a fresh process, like the
-    # killed one (this test process runs JAX with float64 on, which rounds differently).
+    # The reference is an uninterrupted sweep by the CLI in a fresh process, exactly like
+    # the killed one (same entry point, same process-level XLA settings).
     subprocess.run(_sweep_cmd(spec, tmp_path / "ref"), check=True)
     ref = complete(tmp_path / "ref")
     out = tmp_path / "sweep"
