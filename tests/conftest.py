@@ -63,3 +63,22 @@ def masked_mdp(mdp) -> FiniteMDP:
 def rng() -> np.random.Generator:
     """A fresh, seeded numpy generator per test."""
     return np.random.default_rng(12345)
+
+
+# Formula tests (losses, optimisers) check against scipy, numpy and hand computations at
+# float64 precision (rtol down to 1e-12), so each runs in a float64 scope (`jax.enable_x64`,
+# thread-local; the process default stays float32). The deep agents use the same functions
+# in float32, and their tests run that way (tests/agents, tests/training); the dtype tests
+# in those directories check that float32 inputs stay float32 even in float64 mode.
+_FLOAT64_DIRS = ("losses", "optim")
+
+
+@pytest.fixture(autouse=True)
+def _float64_formula_tests(request):
+    import jax
+
+    if request.path.parent.name in _FLOAT64_DIRS:
+        with jax.enable_x64(True):
+            yield
+    else:
+        yield

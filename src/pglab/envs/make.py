@@ -202,7 +202,7 @@ def _find_normalizer(env: Any) -> Any | None:
     return None
 
 
-def _env_name(env: Any) -> str:
+def env_name(env: Any) -> str:
     """The env's registered id if it has one, else its unwrapped class name."""
     spec = getattr(env, "spec", None)
     if spec is not None and getattr(spec, "id", None):
@@ -246,7 +246,7 @@ def set_obs_normalization_state(env: Any, state: dict[str, Any]) -> None:
     """
     norm = _find_normalizer(env)
     if norm is None:
-        raise ValueError(f"{_env_name(env)} has no NormalizeObservation wrapper, so there are "
+        raise ValueError(f"{env_name(env)} has no NormalizeObservation wrapper, so there are "
                          f"no observation statistics to set; make it with "
                          f"make_env(..., normalize_obs=True).")
     if not isinstance(state, dict) or set(state) != set(_STATE_KEYS):
@@ -261,7 +261,7 @@ def set_obs_normalization_state(env: Any, state: dict[str, Any]) -> None:
             a = a.astype(np.asarray(norm.obs_rms.mean).dtype)
         if a.shape != shape:
             raise ValueError(f"observation normalisation state[{key!r}] has shape {a.shape} "
-                             f"but {_env_name(env)} has observations of shape {shape}; the "
+                             f"but {env_name(env)} has observations of shape {shape}; the "
                              f"state was saved from a different environment.")
         if not np.all(np.isfinite(a)) or (key == "var" and np.any(a < 0)):
             raise ValueError(f"observation normalisation state[{key!r}] must be finite"
@@ -293,7 +293,7 @@ def freeze_obs_normalization(env: Any, frozen: bool = True) -> None:
     """
     norm = _find_normalizer(env)
     if norm is None:
-        raise ValueError(f"{_env_name(env)} has no NormalizeObservation wrapper to freeze; "
+        raise ValueError(f"{env_name(env)} has no NormalizeObservation wrapper to freeze; "
                          f"make it with make_env(..., normalize_obs=True).")
     norm.update_running_mean = not bool(frozen)
 
@@ -374,7 +374,7 @@ def check_flat_observations(env: gymnasium.Env, algo: str) -> None:
                 "parts) to get one" if flattenable else
                 "pglab has no wrapper that flattens this space")
         raise ValueError(f"{algo} needs a flat vector observation, a 1-D Box; "
-                         f"{_env_name(env)} has {obs}: {hint}.")
+                         f"{env_name(env)} has {obs}: {hint}.")
 
 
 def continuous_spec(env: gymnasium.Env, algo: str = "this agent") -> EnvSpec:
@@ -392,7 +392,7 @@ def continuous_spec(env: gymnasium.Env, algo: str = "this agent") -> EnvSpec:
             ``gymnasium.wrappers.FlattenObservation`` where it applies) or the action space
             is not a 1-D ``Box`` of floats with finite bounds.
     """
-    name = _env_name(env)
+    name = env_name(env)
     check_flat_observations(env, algo)
     obs = env.observation_space
     act = env.action_space

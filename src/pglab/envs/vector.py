@@ -23,7 +23,7 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode
 from gymnasium.wrappers import FlattenObservation
 
-from pglab.envs.make import _env_name, check_flat_observations, make_env
+from pglab.envs.make import env_name, check_flat_observations, make_env
 
 __all__ = ["PolicySpec", "make_vec_env", "one_hot_observations", "policy_spec", "true_next_obs",
            "VECTORIZATION"]
@@ -50,7 +50,7 @@ def policy_spec(env: gymnasium.Env, algo: str = "this agent") -> PolicySpec:
     Raises:
         ValueError: naming the unsupported space and what to do instead.
     """
-    name = _env_name(env)
+    name = env_name(env)
     check_flat_observations(env, algo)
     obs = env.observation_space
     act = env.action_space

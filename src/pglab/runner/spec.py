@@ -39,7 +39,7 @@ __all__ = ["SpecError", "ConfigSpec", "SweepSpec", "load_sweep", "parse_sweep", 
 TOP_KEYS = ("name", "envs", "seeds", "steps", "evaluation", "settings", "configs")
 CONFIG_KEYS = ("algo", "preset", "settings", "grid", "summary")
 EVAL_KEYS = ("every", "episodes")
-_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.+-]*")
+NAME_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.+-]*")
 
 
 class SpecError(ValueError):
@@ -88,7 +88,7 @@ def _lines(node: Any, path: tuple = (), out: dict | None = None) -> dict[tuple, 
     return out
 
 
-class _Where:
+class SpecLocation:
     def __init__(self, source: str, lines: dict[tuple, int]):
         self.source, self.lines = source, lines
 
@@ -103,14 +103,14 @@ class _Where:
         return SpecError(f"{where}: {key}: {msg}")
 
 
-def _unknown(where: _Where, path: tuple, key: str, allowed) -> SpecError:
+def unknown_key_error(where: SpecLocation, path: tuple, key: str, allowed) -> SpecError:
     close = difflib.get_close_matches(key, allowed, n=2)
     hint = f"; did you mean {' or '.join(map(repr, close))}?" if close else \
         f"; allowed keys: {', '.join(allowed)}"
     return where.error(path + (key,), f"unknown key{hint}")
 
 
-def _mapping(where: _Where, path: tuple, value: Any, allowed=None) -> dict:
+def check_mapping(where: SpecLocation, path: tuple, value: Any, allowed=None) -> dict:
     if value is None:
         return {}
     if not isinstance(value, dict):
@@ -119,11 +119,11 @@ def _mapping(where: _Where, path: tuple, value: Any, allowed=None) -> dict:
         if not isinstance(k, str):
             raise where.error(path, f"keys must be strings, got {k!r}")
         if allowed is not None and k not in allowed:
-            raise _unknown(where, path, k, allowed)
+            raise unknown_key_error(where, path, k, allowed)
     return value
 
 
-def _positive_int(where: _Where, path: tuple, value: Any) -> int:
+def check_positive_int(where: SpecLocation, path: tuple, value: Any) -> int:
     if isinstance(value, float) and value.is_integer():
         value = int(value)
     if isinstance(value, bool) or not isinstance(value, int) or value < 1:
@@ -162,7 +162,7 @@ def load_sweep(path: str | Path) -> SweepSpec:
     return parse_sweep(read_spec_text(path), str(path))
 
 
-def load_yaml(text: str, source: str, top_keys) -> tuple[dict, _Where]:
+def load_yaml(text: str, source: str, top_keys) -> tuple[dict, SpecLocation]:
     """``yaml.safe_load`` of a spec's top-level mapping (keys checked against ``top_keys``)
     and the line of every key, for errors that name the line; bad YAML is a `SpecError`."""
     try:
@@ -172,8 +172,8 @@ def load_yaml(text: str, source: str, top_keys) -> tuple[dict, _Where]:
         mark = getattr(e, "problem_mark", None)
         where = f"{source}:{mark.line + 1}" if mark else source
         raise SpecError(f"{where}: invalid YAML: {getattr(e, 'problem', e)}") from None
-    where = _Where(source, _lines(node) if node is not None else {})
-    return _mapping(where, (), data, top_keys), where
+    where = SpecLocation(source, _lines(node) if node is not None else {})
+    return check_mapping(where, (), data, top_keys), where
 
 
 def parse_sweep(text: str, source: str = "<string>") -> SweepSpec:
@@ -184,7 +184,7 @@ def parse_sweep(text: str, source: str = "<string>") -> SweepSpec:
     if "envs" not in data:
         raise where.error(("envs",), "missing: the sweep needs at least one env id")
     name = str(data.get("name", Path(source).stem if source != "<string>" else "sweep"))
-    if not _NAME.fullmatch(name):
+    if not NAME_RE.fullmatch(name):
         raise where.error(("name",), f"must be a plain name (letters, digits, _ . + -), "
                                      f"got {name!r}")
     envs = data["envs"]
@@ -203,24 +203,24 @@ def parse_sweep(text: str, source: str = "<string>") -> SweepSpec:
                                       f"got {seeds!r}")
     if len(set(seeds)) != len(seeds):
         raise where.error(("seeds",), "lists a seed twice")
-    steps = _positive_int(where, ("steps",), data.get("steps", 1_000_000))
-    ev = _mapping(where, ("evaluation",), data.get("evaluation"), EVAL_KEYS)
-    eval_every = _positive_int(where, ("evaluation", "every"), ev.get("every", 10_000))
-    eval_episodes = _positive_int(where, ("evaluation", "episodes"), ev.get("episodes", 10))
-    settings = _mapping(where, ("settings",), data.get("settings"))
-    configs_raw = _mapping(where, ("configs",), data["configs"])
+    steps = check_positive_int(where, ("steps",), data.get("steps", 1_000_000))
+    ev = check_mapping(where, ("evaluation",), data.get("evaluation"), EVAL_KEYS)
+    eval_every = check_positive_int(where, ("evaluation", "every"), ev.get("every", 10_000))
+    eval_episodes = check_positive_int(where, ("evaluation", "episodes"), ev.get("episodes", 10))
+    settings = check_mapping(where, ("settings",), data.get("settings"))
+    configs_raw = check_mapping(where, ("configs",), data["configs"])
     if not configs_raw:
         raise where.error(("configs",), "needs at least one configuration")
     configs = []
     for cname, raw in configs_raw.items():
         path = ("configs", cname)
-        if not _NAME.fullmatch(cname):
+        if not NAME_RE.fullmatch(cname):
             raise where.error(path, "configuration names must be plain names (letters, "
                                     "digits, _ . + -): they become directory names")
-        raw = _mapping(where, path, raw, CONFIG_KEYS)
+        raw = check_mapping(where, path, raw, CONFIG_KEYS)
         if "algo" not in raw:
             raise where.error(path + ("algo",), "missing: each configuration names its algo")
-        grid_raw = _mapping(where, path + ("grid",), raw.get("grid"))
+        grid_raw = check_mapping(where, path + ("grid",), raw.get("grid"))
         grid = {}
         for key, values in grid_raw.items():
             if not isinstance(values, list) or not values:
@@ -228,7 +228,7 @@ def parse_sweep(text: str, source: str = "<string>") -> SweepSpec:
                                                         f"values, got {values!r}")
             grid[key] = tuple(values)
         configs.append(ConfigSpec(cname, str(raw["algo"]), raw.get("preset"),
-                                  _mapping(where, path + ("settings",), raw.get("settings")),
+                                  check_mapping(where, path + ("settings",), raw.get("settings")),
                                   grid, str(raw.get("summary", ""))))
     sweep = SweepSpec(name, tuple(envs), tuple(seeds), steps, eval_every, eval_episodes,
                       settings, tuple(configs), source, text)
@@ -273,7 +273,7 @@ def resolve(sweep: SweepSpec, config: ConfigSpec, point: dict, *, steps: int | N
         (f"configs.{config.name}.grid", point), ("evaluation", loop_fixed)])
 
 
-def _validate(sweep: SweepSpec, where: _Where) -> None:
+def _validate(sweep: SweepSpec, where: SpecLocation) -> None:
     from pglab.agents import ALGORITHMS, PRESETS
 
     for c in sweep.configs:
@@ -317,7 +317,7 @@ def _strip_source(msg: str) -> str:
 # --scale
 
 
-def _thin(values: tuple, keep: int) -> tuple:
+def thin_values(values: tuple, keep: int) -> tuple:
     if keep >= len(values):
         return values
     if keep == 1:
@@ -349,7 +349,7 @@ def scaled(sweep: SweepSpec, scale: float) -> SweepSpec:
     episodes = min(sweep.eval_episodes, max(2, math.ceil(math.sqrt(scale) * sweep.eval_episodes)))
     n_seeds = min(len(sweep.seeds), max(2, math.ceil(scale * len(sweep.seeds))))
     configs = tuple(ConfigSpec(c.name, c.algo, c.preset, c.settings,
-                               {k: _thin(v, max(2, math.ceil(scale * len(v))))
+                               {k: thin_values(v, max(2, math.ceil(scale * len(v))))
                                 for k, v in c.grid.items()}, c.summary)
                     for c in sweep.configs)
     return SweepSpec(sweep.name, sweep.envs, sweep.seeds[:n_seeds], steps, every, episodes,

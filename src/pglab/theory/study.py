@@ -73,8 +73,9 @@ import numpy as np
 
 from pglab.io import write_csv
 from pglab.runner.plan import create_sweep_dir, read_plan
-from pglab.runner.spec import (_NAME, SpecError, _mapping, _positive_int, _thin, _unknown,
-                               _Where, is_theory_spec, load_yaml, read_spec_text)
+from pglab.runner.spec import (NAME_RE, SpecError, SpecLocation, check_mapping,
+                               check_positive_int, is_theory_spec, load_yaml, read_spec_text,
+                               thin_values, unknown_key_error)
 from pglab.theory.methods import EXACT_METHODS, SAMPLED_METHODS
 from pglab.theory.precision import float64
 
@@ -189,15 +190,15 @@ def _as_list(value: Any) -> list:
     return value if isinstance(value, list) else [value]
 
 
-def _unique(where: _Where, path: tuple, values: list) -> None:
+def _unique(where: SpecLocation, path: tuple, values: list) -> None:
     if len(set(values)) != len(values):
         dup = next(v for v in values if values.count(v) > 1)
         raise where.error(path, f"lists {dup!r} twice")
 
 
-def _sizes(where: _Where, data: dict, family: str) -> tuple[int, ...]:
+def _sizes(where: SpecLocation, data: dict, family: str) -> tuple[int, ...]:
     raw = data.get("states", [10])
-    values = [_positive_int(where, ("states", i), v) for i, v in enumerate(_as_list(raw))]
+    values = [check_positive_int(where, ("states", i), v) for i, v in enumerate(_as_list(raw))]
     if not values:
         raise where.error(("states",), "needs at least one size")
     low = 2 if family == "chain" else 1
@@ -209,7 +210,7 @@ def _sizes(where: _Where, data: dict, family: str) -> tuple[int, ...]:
     return tuple(values)
 
 
-def _gammas(where: _Where, data: dict) -> tuple[float, ...]:
+def _gammas(where: SpecLocation, data: dict) -> tuple[float, ...]:
     out = []
     for i, v in enumerate(_as_list(data.get("gammas", [0.9]))):
         g = _number(v)
@@ -223,7 +224,7 @@ def _gammas(where: _Where, data: dict) -> tuple[float, ...]:
     return tuple(out)
 
 
-def _seeds(where: _Where, data: dict) -> tuple[int, ...]:
+def _seeds(where: SpecLocation, data: dict) -> tuple[int, ...]:
     out = []
     for i, v in enumerate(_as_list(data.get("seeds", [0]))):
         if isinstance(v, bool) or not isinstance(v, int) or v < 0:
@@ -236,7 +237,7 @@ def _seeds(where: _Where, data: dict) -> tuple[int, ...]:
     return tuple(out)
 
 
-def _step_size(where: _Where, path: tuple, value: Any) -> StepSize:
+def _step_size(where: SpecLocation, path: tuple, value: Any) -> StepSize:
     x = _number(value)
     if x is not None:
         if x <= 0:
@@ -257,7 +258,7 @@ def _step_size(where: _Where, path: tuple, value: Any) -> StepSize:
                             f"K > 0, got {value!r}")
 
 
-def _regulariser(where: _Where, path: tuple, value: Any) -> float | None:
+def _regulariser(where: SpecLocation, path: tuple, value: Any) -> float | None:
     if value == "auto":
         return None
     x = _number(value)
@@ -266,7 +267,7 @@ def _regulariser(where: _Where, path: tuple, value: Any) -> float | None:
     return x
 
 
-def _method(where: _Where, name: str, raw: Any, study: dict) -> MethodSpec:
+def _method(where: SpecLocation, name: str, raw: Any, study: dict) -> MethodSpec:
     path = ("methods", name)
     if name not in EXACT_METHODS:
         if name in SAMPLED_METHODS:
@@ -275,14 +276,14 @@ def _method(where: _Where, name: str, raw: Any, study: dict) -> MethodSpec:
         close = difflib.get_close_matches(name, EXACT_METHODS, n=2)
         hint = f"did you mean {' or '.join(map(repr, close))}? " if close else ""
         raise where.error(path, f"unknown method; {hint}(known: {', '.join(EXACT_METHODS)})")
-    raw = _mapping(where, path, raw)
+    raw = check_mapping(where, path, raw)
     allowed = METHOD_KEYS[name]
     for key in raw:
         if key == "step_size" and name in FIXED_STEP:
             raise where.error(path + (key,), f"{name} fixes its own step (cpi: α from "
                                              f"Kakade–Langford Cor 4.2); remove step_size")
         if key not in allowed:
-            raise _unknown(where, path, key, allowed or ("(none)",))
+            raise unknown_key_error(where, path, key, allowed or ("(none)",))
     if name in FIXED_STEP:
         steps = (RULE,)
     else:
@@ -304,7 +305,7 @@ def _method(where: _Where, name: str, raw: Any, study: dict) -> MethodSpec:
     return spec
 
 
-def _check_entropy_steps(where: _Where, path: tuple, spec: MethodSpec, study: dict) -> None:
+def _check_entropy_steps(where: SpecLocation, path: tuple, spec: MethodSpec, study: dict) -> None:
     """Cen et al.'s update needs 0 < η ≤ (1−γ)/τ; check it for every γ before anything runs.
 
     With τ auto, (1−γ)/τ = 4 log|A|/ε for every γ; the default step is half the limit."""
@@ -330,27 +331,27 @@ def parse_theory_study(text: str, source: str = "<string>") -> TheoryStudy:
         raise where.error(("kind",), f"a theory study says 'kind: theory', got "
                                      f"{data.get('kind')!r}")
     name = str(data.get("name", Path(source).stem if source != "<string>" else "theory"))
-    if not _NAME.fullmatch(name):
+    if not NAME_RE.fullmatch(name):
         raise where.error(("name",), f"must be a plain name (letters, digits, _ . + -), "
                                      f"got {name!r}")
-    iterations = _positive_int(where, ("iterations",), data.get("iterations", 1000))
+    iterations = check_positive_int(where, ("iterations",), data.get("iterations", 1000))
     eps = _number(data.get("eps", 1e-3))
     if eps is None or eps <= 0:
         raise where.error(("eps",), f"must be a number > 0, got {data.get('eps')!r}")
-    mdp = _mapping(where, ("mdp",), data.get("mdp"))
+    mdp = check_mapping(where, ("mdp",), data.get("mdp"))
     family = mdp.get("family", "random")
     if family not in FAMILIES:
         raise where.error(("mdp", "family"), f"a theory study varies |S| and γ, so the family "
                                              f"must be one of {', '.join(FAMILIES)} (the other "
                                              f"MDPs of build_mdp have a fixed size), got "
                                              f"{family!r}")
-    _mapping(where, ("mdp",), mdp, FAMILIES[family])
-    actions = 2 if family == "chain" else _positive_int(where, ("mdp", "actions"),
+    check_mapping(where, ("mdp",), mdp, FAMILIES[family])
+    actions = 2 if family == "chain" else check_positive_int(where, ("mdp", "actions"),
                                                         mdp.get("actions", 3))
     states = _sizes(where, data, family)
     gammas = _gammas(where, data)
     seeds = _seeds(where, data)
-    methods_raw = _mapping(where, ("methods",), data.get("methods"))
+    methods_raw = check_mapping(where, ("methods",), data.get("methods"))
     if not methods_raw:
         raise where.error(("methods",), f"needs at least one method (known: "
                                         f"{', '.join(EXACT_METHODS)})")
@@ -377,7 +378,7 @@ def scaled_theory_study(study: TheoryStudy, scale: float) -> TheoryStudy:
         return study
 
     def keep(values: tuple) -> tuple:
-        return _thin(tuple(values), max(2, math.ceil(scale * len(values))))
+        return thin_values(tuple(values), max(2, math.ceil(scale * len(values))))
 
     def keep_steps(m: MethodSpec) -> MethodSpec:
         # In spec order: "default" has no η until a cell's MDP gives it one.

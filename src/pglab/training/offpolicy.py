@@ -301,7 +301,7 @@ class Programs:
         """Fresh raw states of seeds[i] with configs[i]'s traced hyperparameters (default:
         the shared config's), stacked."""
         configs = [self.agent.config] * len(seeds) if configs is None else configs
-        hyper = _stack([self.agent.hyper(c) for c in configs])
+        hyper = stack_lanes([self.agent.hyper(c) for c in configs])
         return self.init(jnp.asarray(seeds, jnp.uint32), hyper)
 
 
@@ -323,11 +323,11 @@ def _programs(algo: str, cfg: Any, obs_dim: int, act_dim: int) -> Programs:
     return Programs(algo, cfg, obs_dim, act_dim)
 
 
-def _index(tree: Any, i: int) -> Any:
+def index_lane(tree: Any, i: int) -> Any:
     return jax.tree_util.tree_map(lambda x: x[i], tree)
 
 
-def _stack(trees: Sequence[Any]) -> Any:
+def stack_lanes(trees: Sequence[Any]) -> Any:
     return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *trees)
 
 
@@ -462,7 +462,7 @@ def _check_finite(metrics: dict, step: int, lanes: Sequence[Lane]) -> None:
                     f"with other settings in a new --out")
 
 
-def _tensorboard_writers(lanes: Sequence[Lane]) -> list:
+def tensorboard_writers(lanes: Sequence[Lane]) -> list:
     try:
         from tensorboardX import SummaryWriter
     except ImportError:
@@ -511,7 +511,7 @@ def train_batch(specs: Sequence[RunSpec], quiet: bool = False) -> list[list[dict
 def _train(specs: list[RunSpec], quiet: bool, cpus: TrainingCPUs) -> list[list[dict]]:
     spec = specs[0]
     if spec.tensorboard:
-        _tensorboard_writers([])  # a missing extra fails before anything is written
+        tensorboard_writers([])  # a missing extra fails before anything is written
     # Validate the env and the agent before any run directory is created.
     probe = make_env(spec.env_id, spec.seeds[0])
     env_spec = continuous_spec(probe, spec.algo.upper())
@@ -584,7 +584,7 @@ def _train_group(members: list[Member], start: int, env_spec, quiet: bool,
             lane.eval_log.truncate_after(-1)
             lane.train_log.truncate_after(-1)
     if start > 0:
-        template = progs.typed(_index(states, 0))
+        template = progs.typed(index_lane(states, 0))
         loaded, metas = [], []
         for lane in lanes:
             ckpt = lane.run_dir / "checkpoints" / f"step_{start:09d}"
@@ -599,7 +599,7 @@ def _train_group(members: list[Member], start: int, env_spec, quiet: bool,
             lane.train_log.truncate_after(start)
             loaded.append(progs.raw(state))
             metas.append(host)
-        states = _stack(loaded)
+        states = stack_lanes(loaded)
         update_count = int(metas[0]["update_count"])
         elapsed0 = float(metas[0]["wall_time"])
         if metas[0]["pending_action"] is not None:
@@ -617,7 +617,7 @@ def _train_group(members: list[Member], start: int, env_spec, quiet: bool,
 
     last_metrics: dict[str, Any] = {}
     last_eval = ["–"]
-    writers = _tensorboard_writers(lanes) if spec.tensorboard else [None] * len(lanes)
+    writers = tensorboard_writers(lanes) if spec.tensorboard else [None] * len(lanes)
 
     def do_eval(step: int) -> None:
         results = evaluate(progs.act, states, lanes, loop.eval_episodes, loop.eval_seed_offset)
@@ -673,7 +673,7 @@ def _train_group(members: list[Member], start: int, env_spec, quiet: bool,
             host = {**lane.host_state(), "step": step, "update_count": update_count,
                     "wall_time": wall(),
                     "pending_action": None if pend is None else pend[i].tolist()}
-            state_i = progs.typed(_index(states, i))
+            state_i = progs.typed(index_lane(states, i))
             save_checkpoint(lane.run_dir, step, {
                 "agent.npz": lambda p, s=state_i: save_pytree(s, p, {"step": step}),
                 "replay.npz": lane.buffer.save,

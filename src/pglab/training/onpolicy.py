@@ -44,8 +44,8 @@ from pglab.progress import training_progress
 from pglab.runtime import pinned
 from pglab.training.checkpoint import CheckpointError, load_pytree, save_pytree
 from pglab.training.evaluation import evaluate
-from pglab.training.offpolicy import (RunProtocol, RunSpec, TrainingDiverged, _index, _stack,
-                                      _tensorboard_writers, key_codec, run_dirs,
+from pglab.training.offpolicy import (RunProtocol, RunSpec, TrainingDiverged, index_lane,
+                                      key_codec, run_dirs, stack_lanes, tensorboard_writers,
                                       train_pending)
 from pglab.training.callbacks import Stops, run_summary
 from pglab.training.rundir import (EVAL_COLUMNS, ONPOLICY_TRAIN_COLUMNS, CSVLog, read_json,
@@ -266,7 +266,7 @@ def train(spec: RunSpec, quiet: bool = False) -> list[dict]:
 def _train(spec: RunSpec, quiet: bool) -> list[dict]:
     dirs = run_dirs(spec)
     if spec.tensorboard:
-        _tensorboard_writers([])
+        tensorboard_writers([])
     probe = make_env(spec.env_id, spec.seeds[0], max_episode_steps=spec.loop.max_episode_steps)
     one_hot = one_hot_observations(probe)
     pspec = policy_spec(FlattenObservation(probe) if one_hot else probe, spec.algo.upper())
@@ -294,7 +294,7 @@ def _train_group(spec: RunSpec, members: list[tuple[int, Path]], start: int, psp
             lane.eval_log.truncate_after(-1)
             lane.train_log.truncate_after(-1)
     if start > 0:
-        template = progs.typed(_index(states, 0))
+        template = progs.typed(index_lane(states, 0))
         loaded = []
         for lane in lanes:
             ckpt = lane.run_dir / "checkpoints" / f"step_{start:09d}"
@@ -308,13 +308,13 @@ def _train_group(spec: RunSpec, members: list[tuple[int, Path]], start: int, psp
             lane.train_log.truncate_after(start)
             loaded.append(progs.raw(state))
             elapsed0 = float(host["wall_time"])
-        states = _stack(loaded)
+        states = stack_lanes(loaded)
     t_start = time.perf_counter()
 
     def wall() -> float:
         return elapsed0 + time.perf_counter() - t_start
 
-    writers = _tensorboard_writers(lanes) if spec.tensorboard else [None] * len(lanes)
+    writers = tensorboard_writers(lanes) if spec.tensorboard else [None] * len(lanes)
     last_eval = ["–"]
 
     def do_eval(step: int) -> None:
@@ -337,7 +337,7 @@ def _train_group(spec: RunSpec, members: list[tuple[int, Path]], start: int, psp
             if not stops.live(i, step) or (only is not None and i not in only):
                 continue
             host = {**lane.host_state(), "step": step, "wall_time": wall()}
-            state_i = progs.typed(_index(states, i))
+            state_i = progs.typed(index_lane(states, i))
             save_checkpoint(lane.run_dir, step, {
                 "agent.npz": lambda p, s=state_i: save_pytree(s, p, {"step": step}),
                 "loop.json": lambda p, h=host: atomic_write(p, json.dumps(h)),
