@@ -9,6 +9,7 @@ import time
 
 import pglab.training
 from pglab.runner import backends, expand, parse_sweep
+from pglab.runner.plan import tasks_of
 
 SPEC = """\
 name: grid
@@ -32,7 +33,7 @@ def plan(tmp_path):
 
 def test_grid_points_of_one_config_and_env_share_a_batch(tmp_path):
     p = plan(tmp_path)
-    tasks = backends.tasks_of(p, per_seed=False, max_lanes=16)
+    tasks = tasks_of(p, per_seed=False, max_lanes=16)
     # d: 4 traced grid points × 2 seeds per env = one batch of 8 lanes per env;
     # other: tau is compiled in, so each of its points is a batch of its own.
     sizes = sorted((t.specs[0].out.parent.parent.name, t.specs[0].env_id, len(t.run_dirs))
@@ -41,15 +42,15 @@ def test_grid_points_of_one_config_and_env_share_a_batch(tmp_path):
                            + [("other", e, 2) for e in ("Pendulum-v1",
                                                         "MountainCarContinuous-v0")] * 2)
     assert sum(len(t.run_dirs) for t in tasks) == p.n_runs
-    small = backends.tasks_of(p, per_seed=False, max_lanes=4)
+    small = tasks_of(p, per_seed=False, max_lanes=4)
     assert max(len(t.run_dirs) for t in small) == 4 and len(small) == len(tasks) + 2
-    per_seed = backends.tasks_of(p, per_seed=True)
+    per_seed = tasks_of(p, per_seed=True)
     assert len(per_seed) == p.n_runs and all(len(t.run_dirs) == 1 for t in per_seed)
 
 
 def test_a_failing_batch_is_retried_point_by_point(tmp_path, monkeypatch):
     p = plan(tmp_path)
-    task = next(t for t in backends.tasks_of(p, False, 16) if len(t.specs) > 1)
+    task = next(t for t in tasks_of(p, False, 16) if len(t.specs) > 1)
     bad = task.specs[2]
     alone = []
 
@@ -72,7 +73,7 @@ def test_a_failing_batch_is_retried_point_by_point(tmp_path, monkeypatch):
 
 
 def test_a_run_another_process_trains_is_skipped_and_reported(tmp_path):
-    task = backends.tasks_of(plan(tmp_path), per_seed=True)[0]
+    task = tasks_of(plan(tmp_path), per_seed=True)[0]
     task = dataclasses.replace(task, specs=tuple(dataclasses.replace(s, cpu=None)
                                                  for s in task.specs))
     run = task.run_dirs[0]
@@ -92,12 +93,12 @@ def test_a_run_another_process_trains_is_skipped_and_reported(tmp_path):
 
 
 def test_a_worker_watching_the_sweep_dies_with_it():
-    """The watchdog half of `_die_with` (the parent-death signal covers only a parent, and
+    """The watchdog half of `die_with` (the parent-death signal covers only a parent, and
     only on Linux): a process watching another one kills itself once that one is gone."""
     sweep = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
     worker = subprocess.Popen(
         [sys.executable, "-c", "import sys, time; from pglab.runner import backends; "
-         "backends._die_with(int(sys.argv[1]), parent=False); print('watching', flush=True); "
+         "backends.die_with(int(sys.argv[1]), parent=False); print('watching', flush=True); "
          "time.sleep(60)", str(sweep.pid)], stdout=subprocess.PIPE, text=True)
     try:
         assert worker.stdout.readline().strip() == "watching"

@@ -498,7 +498,7 @@ def plot_nac_vs_reinforce(result: NACComparison, path, exact: bool = True) -> Pa
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    from pglab.theory.plots import save_figure
+    from pglab.plotting import save_figure
 
     lqr, k_star, J_star = result.lqr, result.k_star, result.J_star
     runs = {"eNAC": result.nac, "REINFORCE": result.reinforce}

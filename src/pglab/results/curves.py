@@ -53,7 +53,7 @@ def plot_learning_curves(groups: Mapping[str, Sequence[str | os.PathLike]],
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from pglab.theory.plots import save_figure
+    from pglab.plotting import save_figure
 
     fig, ax = plt.subplots(figsize=(6.4, 4.0))
     for label, dirs in groups.items():

@@ -53,8 +53,8 @@ from pglab.results.aggregate import (
 )
 from pglab.results.curves import load_eval, plot_learning_curves
 
-__all__ = ["PLAN_KEYS", "RUN_KEYS", "RunRecord", "load_plan", "load_runs", "write_report",
-           "report_command"]
+__all__ = ["PLAN_KEYS", "RUN_KEYS", "ReportDocument", "RunRecord", "load_plan", "load_runs",
+           "write_report", "report_command"]
 
 PLAN_KEYS = ("name", "kind", "scale", "created", "steps", "eval_every", "eval_episodes",
              "seeds", "envs", "configs", "runs")
@@ -303,7 +303,7 @@ class _Slugs:
         return stem
 
 
-class _Doc:
+class ReportDocument:
     """Blocks of a report rendered twice: Markdown with linked files, HTML self-contained."""
 
     def __init__(self, out: Path):
@@ -392,7 +392,7 @@ def _plot_sensitivity(panels: dict[tuple[str, str], list[dict]], keys: list[str]
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from pglab.theory.plots import save_figure
+    from pglab.plotting import save_figure
 
     fig, axes = plt.subplots(len(keys), len(envs), figsize=(4.2 * len(envs), 3.2 * len(keys)),
                              squeeze=False)
@@ -435,7 +435,7 @@ def _plot_intervals(rows: list[dict], title: str, path: Path, point: str = "iqm"
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from pglab.theory.plots import save_figure
+    from pglab.plotting import save_figure
 
     fig, ax = plt.subplots(figsize=(6.4, 0.6 * len(rows) + 1.6))
     y = np.arange(len(rows))[::-1]
@@ -460,7 +460,7 @@ def _plot_intervals(rows: list[dict], title: str, path: Path, point: str = "iqm"
 # --------------------------------------------------------------------------- sections
 
 
-def _header(doc: _Doc, sw: _Sweep, last_k: int, smoothing: int):
+def _header(doc: ReportDocument, sw: _Sweep, last_k: int, smoothing: int):
     plan = sw.plan
     n = sw.counts()
     doc.heading(1, f"Sweep report: {plan['name']}")
@@ -519,7 +519,7 @@ def _header(doc: _Doc, sw: _Sweep, last_k: int, smoothing: int):
              "with many grid points and few seeds.")
 
 
-def _curves(doc: _Doc, sw: _Sweep, choice: dict[tuple[str, str], str | None], stem: str,
+def _curves(doc: ReportDocument, sw: _Sweep, choice: dict[tuple[str, str], str | None], stem: str,
             what: str, smoothing: int, slugs: _Slugs):
     """One learning-curve PNG per task for the chosen grid point of each configuration."""
     for env in sw.envs:
@@ -544,7 +544,7 @@ def _curves(doc: _Doc, sw: _Sweep, choice: dict[tuple[str, str], str | None], st
             doc.text(f"No evaluations on {env} for: {', '.join(absent)}.")
 
 
-def _best_per_task(doc: _Doc, sw: _Sweep, smoothing: int, slugs: _Slugs):
+def _best_per_task(doc: ReportDocument, sw: _Sweep, smoothing: int, slugs: _Slugs):
     doc.heading(2, "Best grid point per task")
     doc.text("For each configuration and task, the grid point with the highest mean final "
              "score over seeds; `grid_points` counts the grid points with any evaluation.")
@@ -561,7 +561,7 @@ def _best_per_task(doc: _Doc, sw: _Sweep, smoothing: int, slugs: _Slugs):
     _curves(doc, sw, sw.best, "curves", "best grid point per configuration", smoothing, slugs)
 
 
-def _sensitivity(doc: _Doc, sw: _Sweep, slugs: _Slugs):
+def _sensitivity(doc: ReportDocument, sw: _Sweep, slugs: _Slugs):
     doc.heading(2, "Sensitivity to the grid")
     gridless = []
     for c in sw.configs:
@@ -614,7 +614,7 @@ def _sensitivity(doc: _Doc, sw: _Sweep, slugs: _Slugs):
         doc.text(f"No grid (one grid point): {', '.join(gridless)}.")
 
 
-def _across_tasks(doc: _Doc, sw: _Sweep, smoothing: int, slugs: _Slugs):
+def _across_tasks(doc: ReportDocument, sw: _Sweep, smoothing: int, slugs: _Slugs):
     doc.heading(2, "Best grid point across all tasks")
     doc.text("The one grid point per configuration with the highest mean over tasks of the "
              "per-task mean normalised final score, among grid points evaluated on every "
@@ -656,7 +656,7 @@ def _across_tasks(doc: _Doc, sw: _Sweep, smoothing: int, slugs: _Slugs):
             "best grid point across all tasks", smoothing, slugs)
 
 
-def _aggregate(doc: _Doc, sw: _Sweep):
+def _aggregate(doc: ReportDocument, sw: _Sweep):
     doc.heading(2, "Aggregate comparison across tasks")
     doc.text(f"Per configuration at its per-task best grid point: the interquartile mean "
              f"(IQM: `scipy.stats.trim_mean(·, 0.25)`, as rliable) of the "
@@ -717,7 +717,7 @@ def _default_pairs(configs: list[str]) -> list[tuple[str, str]]:
     return [(x, y) for i, x in enumerate(configs) for y in configs[:i]]
 
 
-def _improvement(doc: _Doc, sw: _Sweep, pairs: list[tuple[str, str]] | None):
+def _improvement(doc: ReportDocument, sw: _Sweep, pairs: list[tuple[str, str]] | None):
     doc.heading(2, "Probability of improvement")
     doc.text(f"P(X > Y): the probability that a run of X scores above a run of Y on a task "
              f"drawn at random (per task the Mann–Whitney statistic over all pairs of seeds, "
@@ -756,7 +756,7 @@ def _improvement(doc: _Doc, sw: _Sweep, pairs: list[tuple[str, str]] | None):
 PROFILE_TAUS = np.linspace(0.0, 1.0, 51)
 
 
-def _profiles(doc: _Doc, sw: _Sweep):
+def _profiles(doc: ReportDocument, sw: _Sweep):
     doc.heading(2, "Performance profiles")
     doc.text(f"For each normalised score τ ∈ [0, 1], the fraction of runs × tasks whose "
              f"normalised final score exceeds τ (rliable's score distribution), at each "
@@ -783,7 +783,7 @@ def _profiles(doc: _Doc, sw: _Sweep):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from pglab.theory.plots import save_figure
+    from pglab.plotting import save_figure
 
     fig, ax = plt.subplots(figsize=(6.4, 4.2))
     for c, (point, lo, hi) in curves.items():
@@ -797,7 +797,7 @@ def _profiles(doc: _Doc, sw: _Sweep):
     doc.image(save_figure(fig, doc.out / "performance_profiles.png"), "performance profiles")
 
 
-def _langevin(doc: _Doc, sw: _Sweep):
+def _langevin(doc: ReportDocument, sw: _Sweep):
     """How much of a Langevin actor step is noise, per grid point (train.csv's
     ``langevin_noise_ratio``: RMS of the noise term over RMS of the drift term)."""
     import csv
@@ -872,7 +872,7 @@ def write_report(sweep_dir: str | os.PathLike, out: str | os.PathLike | None = N
             if name not in sw.configs:
                 raise ValueError(f"--compare: {name!r} is not a configuration of this sweep "
                                  f"(configurations: {', '.join(sw.configs)})")
-    doc = _Doc(out)
+    doc = ReportDocument(out)
     env_slugs = _Slugs()
     _header(doc, sw, int(last_k), int(smoothing))
     _best_per_task(doc, sw, int(smoothing), env_slugs)

@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from pglab.results.report import _Doc
+from pglab.results.report import ReportDocument
 
 __all__ = ["is_theory_sweep", "load_theory_plan", "load_results", "write_theory_report"]
 
@@ -202,7 +202,7 @@ def _plt():
 
 
 def _save(fig, path: Path) -> Path:
-    from pglab.theory.plots import save_figure
+    from pglab.plotting import save_figure
     return save_figure(fig, path)
 
 
@@ -441,7 +441,7 @@ def _fmt_list(xs) -> str:
     return ", ".join(f"{x:g}" if isinstance(x, float) else str(x) for x in xs)
 
 
-def _figure(doc: _Doc, path: Path | None, alt: str) -> None:
+def _figure(doc: ReportDocument, path: Path | None, alt: str) -> None:
     if path is None:
         doc.text("No finished runs to plot yet.")
     else:
@@ -468,7 +468,7 @@ def write_theory_report(sweep_dir: str | os.PathLike,
     rows, missing = load_results(sweep_dir, plan)
     sw = _Study(plan, rows)
     st = plan["study"]
-    doc = _Doc(out)
+    doc = ReportDocument(out)
     s_max = sw.states[-1]
     g_ref = sw.gammas[(len(sw.gammas) - 1) // 2]
 

@@ -38,55 +38,12 @@ import time
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
-from pglab.runner.plan import Plan
+from pglab.runner.plan import Plan, Task, tasks_of
 from pglab.runtime import configure_cpu
 
-__all__ = ["BACKENDS", "Task", "tasks_of", "run_plan", "SweepStatus"]
+__all__ = ["BACKENDS", "run_plan", "SweepStatus"]
 
 BACKENDS = ("local", "process", "ray")
-
-
-@dataclasses.dataclass(frozen=True)
-class Task:
-    """A unit of work: RunSpecs trained as one batch (see `pglab.training.train_batch`) and
-    their run directories."""
-
-    specs: tuple[Any, ...]
-    run_dirs: tuple[Path, ...]
-    steps: int
-
-    @property
-    def label(self) -> str:
-        s = self.specs[0]
-        points = s.out.name if len(self.specs) == 1 else f"{len(self.specs)} grid points"
-        return f"{s.out.parent.parent.name}/{s.env_id}/{points} seeds " \
-               f"{','.join(map(str, s.seeds))}"
-
-
-def tasks_of(plan: Plan, per_seed: bool, max_lanes: int = 1) -> list[Task]:
-    """The plan's work units: one per seed (``per_seed``), or batches of grid points of one
-    configuration and env that share compiled programs, up to ``max_lanes`` lanes (seeds ×
-    grid points) each; a group with more seeds than that is a batch of its own."""
-    from pglab.training.offpolicy import batch_key
-
-    out = []
-    if per_seed:
-        for g in plan.groups:
-            for seed in g.spec.seeds:
-                spec = dataclasses.replace(g.spec, seeds=(seed,))
-                out.append(Task((spec,), (g.spec.out / f"seed={seed}",), g.spec.loop.steps))
-        return out
-    batches: dict[tuple, list] = {}
-    for g in plan.groups:
-        key = (g.config, g.env, batch_key(g.spec))
-        open_batch = batches.get(key)
-        lanes = len(g.spec.seeds)
-        if open_batch is None or sum(len(x.spec.seeds) for x in open_batch) + lanes > max_lanes:
-            open_batch = batches[key] = []
-            out.append(open_batch)
-        open_batch.append(g)
-    return [Task(tuple(g.spec for g in b), tuple(d for g in b for d in g.run_dirs),
-                 b[0].spec.loop.steps) for b in out]
 
 
 # ---------------------------------------------------------------------------------------
@@ -148,7 +105,7 @@ class SweepStatus:
                 f"ETA {eta_s}")
 
 
-class _Display:
+class StatusDisplay:
     """A rich status line refreshed from the run directories every `period` seconds."""
 
     def __init__(self, status: SweepStatus, quiet: bool, period: float = 2.0):
@@ -215,7 +172,7 @@ _PR_SET_PDEATHSIG = 1
 _watched: set[int] = set()
 
 
-def _die_with(pid: int, parent: bool) -> None:
+def die_with(pid: int, parent: bool) -> None:
     """SIGKILL this process as soon as process ``pid`` (its ``parent``, or another process
     on this host) is gone; once per process and pid."""
     if pid in _watched:
@@ -265,7 +222,7 @@ def _run_local(tasks: list[Task], status: SweepStatus, **_: Any) -> None:
 
 
 def _init_worker(cpus, parent: int) -> None:
-    _die_with(parent, parent=True)
+    die_with(parent, parent=True)
     configure_cpu()  # a fresh process: the settings of the `pglab` command that spawned it
     # Each pool process takes one CPU of the queue, so N workers use N distinct cores.
     if hasattr(os, "sched_setaffinity"):
@@ -358,7 +315,7 @@ def _run_ray_task(specs: Sequence[Any], driver: tuple[int, str]) -> list[str]:
     configure_cpu()  # a Ray worker is another process: the `pglab` command's settings
     # Another host cannot watch the driver's pid; Ray ends a dead driver's tasks there.
     if driver[1] == socket.gethostname():
-        _die_with(driver[0], parent=False)
+        die_with(driver[0], parent=False)
     return _run_task(specs)
 
 
@@ -383,6 +340,6 @@ def run_plan(plan: Plan, backend: str = "local", *, workers: int = 2, address: s
     lanes = default_max_lanes(backend) if max_lanes is None else max_lanes
     tasks = tasks_of(plan, per_seed=lanes == 1, max_lanes=lanes)
     status = SweepStatus(tasks)
-    with _Display(status, quiet):
+    with StatusDisplay(status, quiet):
         fn(tasks, status, workers=workers, address=address, retries=retries)
     return status

@@ -29,7 +29,8 @@ from pglab.config import config_to_dict
 from pglab.io import atomic_write, is_temporary
 from pglab.runner.spec import SpecError, SweepSpec, grid_name, grid_points, resolve
 
-__all__ = ["Group", "Plan", "expand", "write_plan", "estimate_seconds", "RATES"]
+__all__ = ["Group", "Plan", "Task", "expand", "tasks_of", "write_plan", "estimate_seconds",
+           "RATES"]
 
 
 @dataclass(frozen=True)
@@ -181,6 +182,54 @@ def create_sweep_dir(out: Path, spec_text: str, plan_json: dict) -> None:
     atomic_write(out / "plan.json", json.dumps(plan_json, indent=2) + "\n")
 
 
+# ---------------------------------------------------------------------------------------
+# work units: what a backend runs
+
+
+@dataclass(frozen=True)
+class Task:
+    """A unit of work: RunSpecs trained as one batch (see `pglab.training.train_batch`) and
+    their run directories."""
+
+    specs: tuple[Any, ...]
+    run_dirs: tuple[Path, ...]
+    steps: int
+
+    @property
+    def label(self) -> str:
+        s = self.specs[0]
+        points = s.out.name if len(self.specs) == 1 else f"{len(self.specs)} grid points"
+        return f"{s.out.parent.parent.name}/{s.env_id}/{points} seeds " \
+               f"{','.join(map(str, s.seeds))}"
+
+
+def tasks_of(plan: Plan, per_seed: bool, max_lanes: int = 1) -> list[Task]:
+    """The plan's work units: one per seed (``per_seed``), or batches of grid points of one
+    configuration and env that share compiled programs, up to ``max_lanes`` lanes (seeds ×
+    grid points) each; a group with more seeds than that is a batch of its own."""
+    from pglab.training.offpolicy import batch_key
+
+    out = []
+    if per_seed:
+        for g in plan.groups:
+            for seed in g.spec.seeds:
+                spec = dataclasses.replace(g.spec, seeds=(seed,))
+                out.append(Task((spec,), (g.spec.out / f"seed={seed}",), g.spec.loop.steps))
+        return out
+    batches: dict[tuple, list] = {}
+    for g in plan.groups:
+        key = (g.config, g.env, batch_key(g.spec))
+        open_batch = batches.get(key)
+        lanes = len(g.spec.seeds)
+        if open_batch is None or sum(len(x.spec.seeds) for x in open_batch) + lanes > max_lanes:
+            open_batch = batches[key] = []
+            out.append(open_batch)
+        open_batch.append(g)
+    return [Task(tuple(g.spec for g in b), tuple(d for g in b for d in g.run_dirs),
+                 b[0].spec.loop.steps) for b in out]
+
+
+
 # Per-seed env steps per second measured on this project's 2-core machine (benchmarks/
 # RESULTS.md), updates included, evaluation excluded; (64, 64) networks. Keys: (family,
 # seeds trained together); the nearest smaller seed count is used for others.
@@ -195,10 +244,9 @@ def estimate_seconds(plan: Plan, workers: int = 1, per_seed: bool = False,
                      max_lanes: int = 16) -> float:
     """Rough wall time of the plan on this machine: training steps at the measured rates of
     each work unit's lane count, evaluation episodes at their time limits and a compile per
-    work unit (see `pglab.runner.backends.tasks_of`), spread over ``workers`` processes."""
+    work unit (see `tasks_of`), spread over ``workers`` processes."""
     from pglab.agents import ALGORITHMS
     from pglab.envs import make_env
-    from pglab.runner.backends import tasks_of
 
     limits: dict[str, int] = {}
     total = 0.0

@@ -1131,7 +1131,7 @@ def plot_hard(rows: list[dict], path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from pglab.theory.plots import save_figure
+    from pglab.plotting import save_figure
 
     reg = [r for r in rows if r.get("group") == "regimes"]
     sweep = [r for r in rows if r.get("group") == "sweep"]

@@ -515,7 +515,7 @@ def plot_lqr(result_or_paths: LQRComparison | Mapping[str, LQRPath], path,
     Returns:
         The path written.
     """
-    from pglab.theory.plots import save_figure
+    from pglab.plotting import save_figure
 
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure

@@ -28,7 +28,7 @@ import numpy as np
 
 from pglab.theory.driver import initial_state, iterations_to_eps, trajectory_fn
 from pglab.theory.evaluation import optimal, softmax_policy, value
-from pglab.theory.plots import save_figure
+from pglab.plotting import save_figure
 from pglab.theory.mdp import FiniteMDP, two_state, two_state_initial_logits
 from pglab.theory.methods import Hyper, hyper, make_method
 from pglab.theory.precision import float64

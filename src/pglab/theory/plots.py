@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import io
-import os
 from pathlib import Path
 
 import matplotlib
@@ -12,18 +10,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from pglab.io import atomic_write  # noqa: E402
-
-
-def save_figure(fig, path: str | os.PathLike) -> Path:
-    """Write a figure atomically (temp file + os.replace) and close it."""
-    buf = io.BytesIO()
-    try:
-        fig.savefig(buf, format=Path(path).suffix.lstrip(".") or "png", dpi=120,
-                    bbox_inches="tight")
-    finally:
-        plt.close(fig)
-    return atomic_write(path, buf.getvalue())
+from pglab.plotting import save_figure  # noqa: E402
 
 
 def _positive(x):
