@@ -7,8 +7,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from pglab.exploration import (AdaptiveParamNoise, GaussianActionNoise,
-                               OrnsteinUhlenbeckNoise, is_layer_norm_path, perturb_params,
+from pglab.exploration import (GaussianActionNoise, OrnsteinUhlenbeckNoise, action_distance,
+                               adapted_stddev, is_layer_norm_path, perturb_params,
                                rng_from_json, rng_state_to_json)
 
 
@@ -138,38 +138,29 @@ def test_rng_json_round_trip_mt19937():
 
 # ---------------------------------------------------------------- adaptive parameter noise
 
-def test_adaptive_param_noise_adapt_both_directions():
-    p = AdaptiveParamNoise(initial_stddev=0.2, desired_action_stddev=0.1,
-                           adoption_coefficient=1.5)
-    assert p.adapt(0.3) == pytest.approx(0.2 / 1.5)          # too far: shrink
-    assert p.adapt(0.05) == pytest.approx(0.2)               # too close: grow
-    assert p.adapt(0.1) == pytest.approx(0.3)                # equal: grow (d > δ is strict)
-    assert p.current_stddev == pytest.approx(0.3)
-    q = AdaptiveParamNoise()
-    q.load_state_dict(p.state_dict())
-    assert q.state_dict() == p.state_dict()
-    with pytest.raises(ValueError, match="distance"):
-        p.adapt(-1.0)
+def test_adapted_stddev_both_directions_under_jit():
+    rule = jax.jit(adapted_stddev)
+    sigma, target, alpha = jnp.float32(0.2), jnp.float32(0.1), jnp.float32(1.5)
+    shrunk = rule(sigma, jnp.float32(0.3), target, alpha)             # too far: shrink
+    assert shrunk.dtype == jnp.float32 and float(shrunk) == pytest.approx(0.2 / 1.5)
+    assert float(rule(shrunk, jnp.float32(0.05), target, alpha)) == pytest.approx(0.2)  # grow
+    # d = δ grows: the rule shrinks only when d > δ, strictly.
+    assert float(rule(sigma, target, target, alpha)) == pytest.approx(0.3)
+    # Vmapped over seeds, each lane adapts on its own distance.
+    lanes = jax.vmap(adapted_stddev, (0, 0, None, None))(
+        jnp.full(3, 0.2, jnp.float32), jnp.array([0.3, 0.1, 0.0], jnp.float32), target, alpha)
+    np.testing.assert_allclose(lanes, [0.2 / 1.5, 0.3, 0.3], rtol=1e-6)
 
 
-def test_adaptive_param_noise_distance_hand_numbers():
-    a = np.array([[0.0, 0.0], [1.0, 1.0]])
-    b = np.array([[3.0, 4.0], [1.0, 1.0]])
+def test_action_distance_hand_numbers():
+    a = jnp.array([[0.0, 0.0], [1.0, 1.0]])
+    b = jnp.array([[3.0, 4.0], [1.0, 1.0]])
     # ‖a−b‖² = 25 and 0; /dim = 12.5 and 0; mean 6.25; sqrt 2.5
-    assert AdaptiveParamNoise.distance(a, b) == pytest.approx(2.5)
-    assert AdaptiveParamNoise.distance([1.0, 2.0, 3.0], [1.0, 2.0, 0.0]) == pytest.approx(
-        np.sqrt(3.0))
-    with pytest.raises(ValueError, match="shape"):
-        AdaptiveParamNoise.distance(a, b[:1])
-
-
-def test_adaptive_param_noise_validation():
-    with pytest.raises(ValueError, match="adoption_coefficient"):
-        AdaptiveParamNoise(adoption_coefficient=1.0)
-    with pytest.raises(ValueError, match="initial_stddev"):
-        AdaptiveParamNoise(initial_stddev=-0.1)
-    with pytest.raises(ValueError, match="desired_action_stddev"):
-        AdaptiveParamNoise(desired_action_stddev=-0.1)
+    assert float(action_distance(a, b)) == pytest.approx(2.5)
+    assert float(jax.jit(action_distance)(a, b)) == pytest.approx(2.5)
+    # One state [dim]: ‖(0, 0, 3)‖² / 3 = 3.
+    assert float(action_distance(jnp.array([1.0, 2.0, 3.0]), jnp.array([1.0, 2.0, 0.0]))) \
+        == pytest.approx(np.sqrt(3.0))
 
 
 def _params():

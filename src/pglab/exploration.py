@@ -26,8 +26,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["GaussianActionNoise", "OrnsteinUhlenbeckNoise", "AdaptiveParamNoise",
-           "perturb_params", "is_layer_norm_path", "adapted_stddev", "action_distance"]
+__all__ = ["GaussianActionNoise", "OrnsteinUhlenbeckNoise", "perturb_params",
+           "is_layer_norm_path", "adapted_stddev", "action_distance", "rng_state_to_json",
+           "rng_from_json"]
 
 # Bit generators whose state can be rebuilt by name; a closed list so a checkpoint cannot make
 # us instantiate an arbitrary attribute of np.random.
@@ -196,94 +197,27 @@ class OrnsteinUhlenbeckNoise:
         self.rng = rng_from_json(d["rng_state"])
 
 
-class AdaptiveParamNoise:
-    """Scale controller for parameter-space noise (Plappert et al. 2017, theory.md §10).
+def adapted_stddev(stddev: Any, distance: Any, desired: Any, coefficient: Any) -> jax.Array:
+    """Plappert et al.'s scale rule for parameter-space noise: σ ← σ/α if d > δ else σ·α.
 
-    The weight-space σ has no fixed meaning in action space, so it is adapted: every K steps
-    measure the action distance d between the perturbed and unperturbed actor on a batch of
-    states and apply ``adapt(d)``: σ ← σ/α if d > δ else σ·α.
-
-    Args:
-        initial_stddev: Starting σ > 0 (0 would stay 0 under multiplicative adaptation).
-        desired_action_stddev: Target action distance δ > 0.
-        adoption_coefficient: Multiplicative step α > 1.
+    The weight-space σ has no fixed meaning in action space, so every K steps the agent
+    measures the action distance d (`action_distance`) between its perturbed and
+    unperturbed actor on a batch of states and adapts σ towards the target δ; α > 1.
+    Traceable: the agents call it inside their jitted parameter-noise step.
 
     References:
         Plappert, M. et al. (2017). Parameter Space Noise for Exploration. arXiv:1706.01905.
     """
-
-    def __init__(self, initial_stddev: float = 0.2, desired_action_stddev: float = 0.2,
-                 adoption_coefficient: float = 1.01):
-        for name, v in (("initial_stddev", initial_stddev),
-                        ("desired_action_stddev", desired_action_stddev)):
-            if not np.isfinite(v) or v <= 0:
-                raise ValueError(f"{name} must be finite and > 0, got {v!r}")
-        if not np.isfinite(adoption_coefficient) or adoption_coefficient <= 1:
-            raise ValueError(f"adoption_coefficient must be finite and > 1, "
-                             f"got {adoption_coefficient!r}")
-        self.initial_stddev = float(initial_stddev)
-        self.desired_action_stddev = float(desired_action_stddev)
-        self.adoption_coefficient = float(adoption_coefficient)
-        self.current_stddev = self.initial_stddev
-
-    @staticmethod
-    def distance(actions_a: Any, actions_b: Any) -> float:
-        """d = sqrt(mean over the batch of ‖a − b‖² / dim), i.e. the RMS per-coordinate gap.
-
-        Args:
-            actions_a: Actions, shape [batch, dim] (or [dim] for a single state).
-            actions_b: Actions of the same shape.
-        """
-        a = np.asarray(actions_a, dtype=np.float64)
-        b = np.asarray(actions_b, dtype=np.float64)
-        if a.shape != b.shape:
-            raise ValueError(f"actions_a and actions_b must have the same shape, "
-                             f"got {a.shape} and {b.shape}")
-        if a.ndim == 0 or a.size == 0:
-            raise ValueError(f"actions must be non-empty with shape [batch, dim], got {a.shape}")
-        a2, b2 = a.reshape(-1, a.shape[-1]), b.reshape(-1, b.shape[-1])
-        return float(np.sqrt(np.mean(np.sum((a2 - b2) ** 2, axis=-1) / a2.shape[-1])))
-
-    def adapt(self, distance: float) -> float:
-        """Update σ from a measured action distance and return the new σ."""
-        if not np.isfinite(distance) or distance < 0:
-            raise ValueError(f"distance must be finite and >= 0, got {distance!r}")
-        self.current_stddev = float(adapted_stddev(self.current_stddev, distance,
-                                                   self.desired_action_stddev,
-                                                   self.adoption_coefficient))
-        return self.current_stddev
-
-    def state_dict(self) -> dict[str, float]:
-        """Pickle-free state (plain floats)."""
-        return {"initial_stddev": self.initial_stddev,
-                "desired_action_stddev": self.desired_action_stddev,
-                "adoption_coefficient": self.adoption_coefficient,
-                "current_stddev": self.current_stddev}
-
-    def load_state_dict(self, d: dict[str, Any]) -> None:
-        """Restore from :meth:`state_dict` output (fields re-validated)."""
-        restored = AdaptiveParamNoise(float(d["initial_stddev"]), float(d["desired_action_stddev"]),
-                                      float(d["adoption_coefficient"]))
-        cur = float(d["current_stddev"])
-        if not np.isfinite(cur) or cur <= 0:
-            raise ValueError(f"current_stddev must be finite and > 0, got {cur!r}")
-        self.__dict__.update(restored.__dict__)
-        self.current_stddev = cur
-
-
-def adapted_stddev(stddev: Any, distance: Any, desired: Any, coefficient: Any) -> Any:
-    """Plappert et al.'s rule σ ← σ/α if d > δ else σ·α, for floats or (traced) jax arrays.
-
-    The one definition of the rule: `AdaptiveParamNoise.adapt` (host) and the agents'
-    jitted parameter-noise step both call it.
-    """
-    if isinstance(stddev, jax.Array) or isinstance(distance, jax.Array):
-        return jnp.where(distance > desired, stddev / coefficient, stddev * coefficient)
-    return stddev / coefficient if distance > desired else stddev * coefficient
+    return jnp.where(distance > desired, stddev / coefficient, stddev * coefficient)
 
 
 def action_distance(actions_a: jax.Array, actions_b: jax.Array) -> jax.Array:
-    """jnp twin of `AdaptiveParamNoise.distance`: sqrt(mean_batch ‖a − b‖² / dim)."""
+    """d = sqrt(mean over the batch of ‖a − b‖² / dim), the RMS per-coordinate gap.
+
+    Args:
+        actions_a: actions [B, dim] (or [dim] for one state).
+        actions_b: actions of the same shape.
+    """
     return jnp.sqrt(jnp.mean(jnp.sum((actions_a - actions_b) ** 2, axis=-1)
                              / actions_a.shape[-1]))
 
