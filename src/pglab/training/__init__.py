@@ -7,13 +7,26 @@ from typing import Any, Sequence
 from pglab.runtime import warn_if_cpu_unconfigured
 
 
-def train(spec: Any, quiet: bool = False) -> list[dict]:
-    """Train a `pglab.training.offpolicy.RunSpec` with the loop of its algorithm's family."""
+def train(spec: Any, quiet: bool = False, *, cpus: Sequence[int] | None = None
+          ) -> list[dict]:
+    """Train a `pglab.training.offpolicy.RunSpec` with the loop of its algorithm's family.
+
+    With ``spec.cpu == "auto"``, several seeds, no callbacks and at least two CPUs in
+    ``cpus`` (default: the CPUs this process may use), the seeds train as per-core groups,
+    one process each (`pglab.training.seed_groups`); otherwise in this process, as one
+    vmapped batch. Either way: the same run directories, one summary per seed in seed order.
+    """
     from pglab.agents import ALGORITHMS
 
     warn_if_cpu_unconfigured()
 
-    if ALGORITHMS[spec.algo].family == "on-policy":
+    family = ALGORITHMS[spec.algo].family
+    from pglab.training.seed_groups import seed_groups, train_seed_groups
+
+    groups = seed_groups(spec, cpus)
+    if groups:
+        return train_seed_groups(spec, groups, quiet=quiet)
+    if family == "on-policy":
         from pglab.training.onpolicy import train as run
     else:
         from pglab.training.offpolicy import train as run
@@ -21,8 +34,9 @@ def train(spec: Any, quiet: bool = False) -> list[dict]:
 
 
 def train_batch(specs: Sequence[Any], quiet: bool = False) -> list[list[dict]]:
-    """Train specs that share compiled programs together (`offpolicy.train_batch`: one vmapped
-    batch of every seed of every spec); on-policy specs train one after another."""
+    """Train specs that share compiled programs together, in this process
+    (`offpolicy.train_batch`: one vmapped batch of every seed of every spec); on-policy specs
+    train one after another."""
     from pglab.agents import ALGORITHMS
 
     warn_if_cpu_unconfigured()
@@ -30,4 +44,5 @@ def train_batch(specs: Sequence[Any], quiet: bool = False) -> list[list[dict]]:
     if specs and ALGORITHMS[specs[0].algo].family == "off-policy":
         from pglab.training.offpolicy import train_batch as run_batch
         return run_batch(specs, quiet=quiet)
-    return [train(s, quiet=quiet) for s in specs]
+    from pglab.training.onpolicy import train as run
+    return [run(s, quiet=quiet) for s in specs]
