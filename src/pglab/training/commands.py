@@ -35,7 +35,7 @@ class Train:
     seed: int | None = None
     """One seed (default 0)."""
     seeds: tuple[int, ...] = ()
-    """Several seeds trained together in one process by one vmapped update."""
+    """Several seeds, trained as one vmapped batch per process: with --cpu auto and several allowed CPUs, contiguous groups of them, one process per CPU (not with Python callbacks); otherwise all in one process. Same run directories either way; a seed's numbers differ between the two only by the rounding of batched kernels (another batch size)."""
     preset: PresetName | None = None
     """TD3-ALD paper configuration: a, b (with --algo td3) or c, d, e (with --algo td3-ald)."""
     config: Path | None = None
@@ -53,7 +53,7 @@ class Train:
     tensorboard: bool = False
     """Also write TensorBoard scalars to RUN/tensorboard/ (pip install 'pglab[tensorboard]')."""
     cpu: str = "auto"
-    """CPUs for training: auto (the least busy CPU, plus an idle second one that steps the envs while TD3's critic-only updates run), one (the least busy CPU only; use it when several trainings share the machine), none (unpinned; ~40% slower here), a CPU index N, or N,M (updates on N, envs on M)."""
+    """CPUs for training: auto (several --seeds and several allowed CPUs: one process per CPU, each training a contiguous group of the seeds pinned to its CPU; else the least busy CPU, plus an idle second one that steps the envs while TD3's critic-only updates run), one (one process on the least busy CPU only; use it when several trainings share the machine), none (unpinned; ~40% slower here), a CPU index N, or N,M (updates on N, envs on M). auto's groups give each seed the numbers of one process up to the rounding of batched kernels."""
 
 
 def _load_yaml(path: Path) -> dict:
