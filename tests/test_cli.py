@@ -41,6 +41,17 @@ def test_every_leaf_has_help_describing_every_option(capsys, path):
         assert "--" + f.name.replace("_", "-") in out, f.name
 
 
+def test_train_help_lists_the_registries_choices(capsys):
+    from pglab.agents import ALGORITHMS, PRESETS
+
+    with pytest.raises(SystemExit) as e:
+        main(["train", "--help"])
+    assert e.value.code == 0
+    out = capsys.readouterr().out
+    assert "{None," + ",".join(ALGORITHMS) + "}" in out
+    assert "{None," + ",".join(PRESETS) + "}" in out
+
+
 def test_unknown_command_is_a_clear_error(capsys):
     code, _, err = run_cli(capsys, "theory", "nope")
     assert code == 2 and "unknown command 'nope'" in err

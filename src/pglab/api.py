@@ -48,7 +48,7 @@ def default_config(algo: str, preset: str | None = None) -> dict[str, dict]:
     every field `train`'s ``config`` accepts."""
     from pglab.agents import agent_config
     from pglab.config import config_to_dict
-    from pglab.training.offpolicy import default_loop_config
+    from pglab.training.spec import default_loop_config
 
     try:
         agent = agent_config(algo, preset)
@@ -57,31 +57,11 @@ def default_config(algo: str, preset: str | None = None) -> dict[str, dict]:
     return {"agent": config_to_dict(agent), "loop": config_to_dict(default_loop_config(algo))}
 
 
-def build_run_spec(algo: str, env: str, *, out: str | Path, steps: int | None = None,
-                   seeds: Sequence[int] | None = None, preset: str | None = None,
-                   config: Mapping[str, Any] | str | Path | None = None,
-                   eval_every: int | None = None, eval_episodes: int | None = None,
-                   tensorboard: bool = False, cpu: str = "auto") -> Any:
-    """The validated `RunSpec` of `train`'s arguments (what `pglab train` builds)."""
-    from pglab.training.commands import Train, build_spec
-
-    path, settings = (Path(config), None) if isinstance(config, (str, Path)) else \
-        (None, dict(config or {}))
-    seeds = tuple(int(s) for s in seeds) if seeds is not None else ()
-    opts = Train(algo=algo, env=env, out=Path(out), steps=steps, seeds=seeds, preset=preset,
-                 config=path, eval_every=eval_every, eval_episodes=eval_episodes,
-                 tensorboard=tensorboard, cpu=cpu)
-    try:
-        return build_spec(opts, settings=settings)
-    except ValueError as e:
-        raise ConfigError(str(e)) from None
-
-
 def run_spec(spec: Any, *, quiet: bool = False,
              callbacks: Iterable[Callable[[dict], bool | None]] = ()) -> list[Run]:
     """Train a built `RunSpec` (resuming or skipping finished seeds) and return its runs."""
     from pglab.training import train as run_training
-    from pglab.training.offpolicy import run_dirs
+    from pglab.training.spec import run_dirs
 
     callbacks = tuple(callbacks)
     if callbacks:
@@ -125,9 +105,17 @@ def train(algo: str, env: str, *, out: str | Path, steps: int | None = None,
     Raises:
         ConfigError: an invalid setting; the message names the field and allowed range.
     """
-    spec = build_run_spec(algo, env, out=out, steps=steps, seeds=seeds, preset=preset,
-                          config=config, eval_every=eval_every, eval_episodes=eval_episodes,
-                          tensorboard=tensorboard, cpu=cpu)
+    from pglab.settings import build_run_spec
+
+    file, settings = (config, None) if isinstance(config, (str, Path)) else (None, config)
+    try:
+        spec = build_run_spec(algo, env, out=Path(out), steps=steps,
+                              seeds=tuple(int(s) for s in seeds) if seeds is not None else (),
+                              preset=preset, config_file=file, config=settings,
+                              eval_every=eval_every, eval_episodes=eval_episodes,
+                              tensorboard=tensorboard, cpu=cpu)
+    except ValueError as e:
+        raise ConfigError(str(e)) from None
     return run_spec(spec, quiet=quiet, callbacks=callbacks)
 
 
@@ -194,6 +182,18 @@ def _checkpoint(run_dir: Path, step: int | None) -> tuple[int, Path]:
                      f"{', '.join(str(s) for s, _ in found)}")
 
 
+def _agent_state(progs: Any, ckpt: Path) -> Any:
+    """The checkpointed agent state of one seed, as a batch of one raw state."""
+    import jax
+
+    from pglab.training.checkpoint import load_pytree
+
+    template = progs.init_states([0])
+    state, _ = load_pytree(progs.typed(jax.tree_util.tree_map(lambda x: x[0], template)),
+                           ckpt / "agent.npz")
+    return jax.tree_util.tree_map(lambda x: x[None], progs.raw(state))
+
+
 def load_policy(run_dir: str | Path, step: int | None = None) -> Policy:
     """The noiseless policy of a run directory's newest checkpoint (or the one at ``step``).
 
@@ -204,7 +204,7 @@ def load_policy(run_dir: str | Path, step: int | None = None) -> Policy:
     import jax.numpy as jnp
 
     from pglab.agents import ALGORITHMS
-    from pglab.training.commands import Train, load_agent_state, resume_spec
+    from pglab.settings import resume_run_spec
     from pglab.training.rundir import read_json
 
     run_dir = Path(run_dir)
@@ -214,20 +214,21 @@ def load_policy(run_dir: str | Path, step: int | None = None) -> Policy:
             raise ValueError(f"{run_dir} holds several seeds ({', '.join(seeds)}); load one "
                              f"of its seed=S directories")
         raise ValueError(f"{run_dir} is not a pglab run directory (no config.json)")
-    spec = resume_spec(Train(out=run_dir, resume=True, cpu="none"))
+    spec = resume_run_spec(run_dir, cpu="none")
     step, ckpt = _checkpoint(run_dir, step)
     host = read_json(ckpt / "loop.json")
     if ALGORITHMS[spec.algo].family == "on-policy":
         return _onpolicy(spec, run_dir, step, ckpt, host)
     from pglab.envs import continuous_spec, make_env
-    from pglab.training.offpolicy import norm_from_json, programs
+    from pglab.data.normalize import norm_from_json
+    from pglab.training.offpolicy import programs
 
     env = make_env(spec.env_id, max_episode_steps=spec.loop.max_episode_steps)
     env_spec = continuous_spec(env, spec.algo.upper())
     dtype = env.action_space.dtype
     env.close()
     progs = programs(spec.algo, spec.agent, env_spec.obs_dim, env_spec.act_dim)
-    states = load_agent_state(progs, ckpt)
+    states = _agent_state(progs, ckpt)
     norm = norm_from_json(host["obs_normalization"]) if host.get("obs_normalization") \
         else None
     low = env_spec.act_low.astype(np.float64)
@@ -256,7 +257,6 @@ def _onpolicy(spec: Any, run_dir: Path, step: int, ckpt: Path, host: dict) -> Po
     from pglab.data import ObsNormalizer
     from pglab.envs import make_env, policy_spec
     from pglab.envs.vector import one_hot_observations
-    from pglab.training.commands import load_agent_state
     from pglab.training.onpolicy import programs
 
     env = make_env(spec.env_id, max_episode_steps=spec.loop.max_episode_steps)
@@ -269,7 +269,7 @@ def _onpolicy(spec: Any, run_dir: Path, step: int, ckpt: Path, host: dict) -> Po
     env.close()
     progs = programs(spec.algo, spec.agent, pspec.obs_dim,
                      ActionSpec(pspec.discrete, pspec.act_dim))
-    states = load_agent_state(progs, ckpt)
+    states = _agent_state(progs, ckpt)
     norm = ObsNormalizer(pspec.obs_dim, spec.agent.obs_clip,
                          spec.agent.on("obs_normalization"))
     norm.load_state_dict(host["obs_norm"])

@@ -85,9 +85,8 @@ def _report() -> tuple[Callable[[], type], Callable[[], Callable]]:
 
 
 TREE: dict[str, dict[str, Command] | Command] = {
-    "train": Command("Train a deep agent (ddpg, td3, sac, td3-ald, reinforce, a2c, npg, "
-                     "trpo, ppo, ppo-kl) on a gymnasium env, one or several seeds.",
-                     *_training("train")),
+    "train": Command("Train a deep agent (see --algo in its --help) on a gymnasium env, one "
+                     "or several seeds.", *_training("train")),
     "sweep": Command("Run a sweep spec (configurations × envs × grids × seeds) on a backend.",
                      *_sweep()),
     "report": Command("Report of a sweep directory: curves, tables, sensitivity, IQM "

@@ -1,8 +1,10 @@
-"""Validation and overriding of frozen dataclass configs.
+"""Validation and overriding of frozen dataclass configs, and the YAML files they come from.
 
 Configs validate themselves once, in `__post_init__`, with the helpers below so every message
 has the same shape: the field, the allowed range and the value received. `apply_overrides`
 is the one place where YAML files and ``--set key=value`` strings become typed fields.
+`load_yaml` is the one YAML loader (``--config`` files, sweep specs, theory studies): it
+keeps the line of every key, so an error can name the file, the line and the field.
 """
 
 from __future__ import annotations
@@ -13,12 +15,13 @@ import math
 import numbers
 import types
 import typing
+from pathlib import Path
 from typing import Any, Iterable, Mapping
 
 import yaml
 
 __all__ = ["check_real", "check_int", "check_choice", "check_sizes", "apply_overrides",
-           "parse_assignments", "config_to_dict"]
+           "parse_assignments", "config_to_dict", "YamlLocations", "read_text", "load_yaml"]
 
 
 def check_real(name: str, value: Any, lo: float | None = None, hi: float | None = None, *,
@@ -152,3 +155,70 @@ def parse_assignments(items: Iterable[str]) -> dict[str, Any]:
         except yaml.YAMLError as e:
             raise ValueError(f"--set {key}: cannot parse value {raw!r}: {e}") from None
     return out
+
+
+# ---------------------------------------------------------------------------------------
+# YAML files: yaml.compose keeps the marks that safe_load throws away
+
+
+def _lines(node: Any, path: tuple = (), out: dict | None = None) -> dict[tuple, int]:
+    out = {} if out is None else out
+    out.setdefault(path, node.start_mark.line + 1)
+    if isinstance(node, yaml.MappingNode):
+        for k, v in node.value:
+            key = k.value
+            out[path + (key,)] = k.start_mark.line + 1
+            _lines(v, path + (key,), out)
+    elif isinstance(node, yaml.SequenceNode):
+        for i, v in enumerate(node.value):
+            _lines(v, path + (i,), out)
+    return out
+
+
+class YamlLocations:
+    """Where each entry of a YAML document is: its source and the line of every key path
+    (a tuple of mapping keys and list indices), for errors that name them."""
+
+    def __init__(self, source: str, lines: dict[tuple, int],
+                 error: type[ValueError] = ValueError):
+        self.source, self.lines, self.error_type = source, lines, error
+
+    def line(self, path: tuple) -> int | None:
+        """The line of ``path``, or of its nearest enclosing entry that has one."""
+        for n in range(len(path), -1, -1):
+            line = self.lines.get(tuple(path[:n]))
+            if line is not None:
+                return line
+        return None
+
+    def error(self, path: tuple, msg: str) -> ValueError:
+        """``SOURCE:LINE: key.path: msg`` as the document's error type."""
+        line = self.line(path)
+        key = ".".join(str(p) for p in path) or "(top level)"
+        where = f"{self.source}:{line}" if line else self.source
+        return self.error_type(f"{where}: {key}: {msg}")
+
+
+def read_text(path: str | Path, what: str, error: type[ValueError] = ValueError) -> str:
+    """A file's text; an unreadable file raises ``error`` naming it and ``what`` it is."""
+    try:
+        return Path(path).read_text()
+    except OSError as e:
+        raise error(f"{path}: cannot read the {what} ({e.strerror})") from None
+
+
+def load_yaml(text: str, source: str, error: type[ValueError] = ValueError
+              ) -> tuple[Any, YamlLocations]:
+    """``yaml.safe_load`` of ``text`` and the line of every key in it.
+
+    Invalid YAML raises ``error`` with ``SOURCE:LINE:COLUMN: invalid YAML: problem``; later
+    errors about the content come from the returned `YamlLocations`.
+    """
+    try:
+        node = yaml.compose(text)
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as e:
+        mark = getattr(e, "problem_mark", None)
+        where = f"{source}:{mark.line + 1}:{mark.column + 1}" if mark else source
+        raise error(f"{where}: invalid YAML: {getattr(e, 'problem', e)}") from None
+    return data, YamlLocations(source, _lines(node) if node is not None else {}, error)

@@ -70,7 +70,7 @@ def test_a_good_spec_expands_into_deterministic_directories_and_stable_ids(tmp_p
      "bad.yaml:15: configs.slow.settings.n_step: unknown key 'n_step'"),
     (("  fast:", "  fa/st:"), "configuration names must be plain names"),
     (("evaluation: {every: 500, episodes: 4}", "evaluation: {every: 500, episodes: [4"),
-     "bad.yaml:6: invalid YAML"),
+     "bad.yaml:6:9: invalid YAML"),
 ])
 def test_bad_specs_name_the_line_and_the_key(edit, needle):
     with pytest.raises(SpecError) as e:

@@ -131,7 +131,7 @@ def test_spec_sniffing_and_the_shipped_study(tmp_path):
     broken = tmp_path / "broken.yaml"
     broken.write_text("kind: theory\nstates: [5\n")
     assert is_theory_spec(broken)  # so its YAML error comes from the theory parser
-    with pytest.raises(SpecError, match="broken.yaml:3: invalid YAML"):
+    with pytest.raises(SpecError, match="broken.yaml:3:1: invalid YAML"):
         load_theory_study(broken)
     st = load_theory_study("studies/theory_rates.yaml")
     assert {m.name for m in st.methods} == {"pga", "softmax-pg", "log-barrier-pg", "npg",

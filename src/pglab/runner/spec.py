@@ -16,9 +16,10 @@ The format (every key but ``configs`` and ``envs`` has a default)::
         grid:                     # optional: the cross product of these lists
           exploration_sigma: [0.01, 0.1, 0.2]
 
-Parsed with ``yaml.safe_load``; every configuration and every grid point is validated
-into the typed agent and loop configs of `pglab.training` before anything runs, and an
-error names the file, the line and the offending key.
+Parsed with `pglab.config.load_yaml` (``yaml.safe_load``, keeping each key's line); every
+configuration and every grid point is validated into the typed agent and loop configs of
+`pglab.training` before anything runs, and an error names the file, the line and the
+offending key.
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import yaml
+from pglab.config import YamlLocations, load_yaml, read_text
 
 __all__ = ["SpecError", "ConfigSpec", "SweepSpec", "load_sweep", "parse_sweep", "grid_points",
            "grid_name", "scaled", "is_theory_spec"]
@@ -70,47 +71,14 @@ class SweepSpec:
     text: str = ""
 
 
-# ---------------------------------------------------------------------------------------
-# line numbers: yaml.compose keeps the marks that safe_load throws away
-
-
-def _lines(node: Any, path: tuple = (), out: dict | None = None) -> dict[tuple, int]:
-    out = {} if out is None else out
-    out.setdefault(path, node.start_mark.line + 1)
-    if isinstance(node, yaml.MappingNode):
-        for k, v in node.value:
-            key = k.value
-            out[path + (key,)] = k.start_mark.line + 1
-            _lines(v, path + (key,), out)
-    elif isinstance(node, yaml.SequenceNode):
-        for i, v in enumerate(node.value):
-            _lines(v, path + (i,), out)
-    return out
-
-
-class SpecLocation:
-    def __init__(self, source: str, lines: dict[tuple, int]):
-        self.source, self.lines = source, lines
-
-    def error(self, path: tuple, msg: str) -> SpecError:
-        line = None
-        for n in range(len(path), -1, -1):
-            line = self.lines.get(tuple(path[:n]))
-            if line is not None:
-                break
-        key = ".".join(str(p) for p in path) or "(top level)"
-        where = f"{self.source}:{line}" if line else self.source
-        return SpecError(f"{where}: {key}: {msg}")
-
-
-def unknown_key_error(where: SpecLocation, path: tuple, key: str, allowed) -> SpecError:
+def unknown_key_error(where: YamlLocations, path: tuple, key: str, allowed) -> SpecError:
     close = difflib.get_close_matches(key, allowed, n=2)
     hint = f"; did you mean {' or '.join(map(repr, close))}?" if close else \
         f"; allowed keys: {', '.join(allowed)}"
     return where.error(path + (key,), f"unknown key{hint}")
 
 
-def check_mapping(where: SpecLocation, path: tuple, value: Any, allowed=None) -> dict:
+def check_mapping(where: YamlLocations, path: tuple, value: Any, allowed=None) -> dict:
     if value is None:
         return {}
     if not isinstance(value, dict):
@@ -123,7 +91,7 @@ def check_mapping(where: SpecLocation, path: tuple, value: Any, allowed=None) ->
     return value
 
 
-def check_positive_int(where: SpecLocation, path: tuple, value: Any) -> int:
+def check_positive_int(where: YamlLocations, path: tuple, value: Any) -> int:
     if isinstance(value, float) and value.is_integer():
         value = int(value)
     if isinstance(value, bool) or not isinstance(value, int) or value < 1:
@@ -143,18 +111,15 @@ def is_theory_spec(path: str | Path) -> bool:
     except (OSError, UnicodeDecodeError):
         return False
     try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError:
+        data, _ = load_yaml(text, str(path))
+    except ValueError:
         return re.search(r"^kind:\s*['\"]?theory['\"]?\s*(#.*)?$", text, re.MULTILINE) is not None
     return isinstance(data, dict) and data.get("kind") == "theory"
 
 
 def read_spec_text(path: str | Path, what: str = "sweep spec") -> str:
     """A spec file's text; an unreadable file is a `SpecError` naming it."""
-    try:
-        return Path(path).read_text()
-    except OSError as e:
-        raise SpecError(f"{path}: cannot read the {what} ({e.strerror})") from None
+    return read_text(path, what, SpecError)
 
 
 def load_sweep(path: str | Path) -> SweepSpec:
@@ -162,23 +127,16 @@ def load_sweep(path: str | Path) -> SweepSpec:
     return parse_sweep(read_spec_text(path), str(path))
 
 
-def load_yaml(text: str, source: str, top_keys) -> tuple[dict, SpecLocation]:
-    """``yaml.safe_load`` of a spec's top-level mapping (keys checked against ``top_keys``)
-    and the line of every key, for errors that name the line; bad YAML is a `SpecError`."""
-    try:
-        node = yaml.compose(text)
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as e:
-        mark = getattr(e, "problem_mark", None)
-        where = f"{source}:{mark.line + 1}" if mark else source
-        raise SpecError(f"{where}: invalid YAML: {getattr(e, 'problem', e)}") from None
-    where = SpecLocation(source, _lines(node) if node is not None else {})
+def load_spec_yaml(text: str, source: str, top_keys) -> tuple[dict, YamlLocations]:
+    """A spec's top-level mapping (keys checked against ``top_keys``) and the line of every
+    key, for errors that name the line; bad YAML is a `SpecError`."""
+    data, where = load_yaml(text, source, SpecError)
     return check_mapping(where, (), data, top_keys), where
 
 
 def parse_sweep(text: str, source: str = "<string>") -> SweepSpec:
     """Parse and validate a sweep spec; raises `SpecError` naming the line and key."""
-    data, where = load_yaml(text, source, TOP_KEYS)
+    data, where = load_spec_yaml(text, source, TOP_KEYS)
     if "configs" not in data:
         raise where.error(("configs",), "missing: the sweep needs at least one configuration")
     if "envs" not in data:
@@ -264,7 +222,7 @@ def resolve(sweep: SweepSpec, config: ConfigSpec, point: dict, *, steps: int | N
             eval_every: int | None = None, eval_episodes: int | None = None
             ) -> tuple[Any, Any]:
     """The (agent, loop) configs of one grid point of one configuration."""
-    from pglab.training.commands import resolve_configs
+    from pglab.settings import resolve_configs
 
     loop_fixed = {"steps": steps or sweep.steps, "eval_every": eval_every or sweep.eval_every,
                   "eval_episodes": eval_episodes or sweep.eval_episodes}
@@ -273,7 +231,7 @@ def resolve(sweep: SweepSpec, config: ConfigSpec, point: dict, *, steps: int | N
         (f"configs.{config.name}.grid", point), ("evaluation", loop_fixed)])
 
 
-def _validate(sweep: SweepSpec, where: SpecLocation) -> None:
+def _validate(sweep: SweepSpec, where: YamlLocations) -> None:
     from pglab.agents import ALGORITHMS, PRESETS
 
     for c in sweep.configs:
@@ -290,7 +248,7 @@ def _validate(sweep: SweepSpec, where: SpecLocation) -> None:
         for key in c.grid:
             layers.append((path + ("grid", key), {key: c.grid[key][0]}))
         # Each layer on its own first, so an error points at the key that caused it.
-        from pglab.training.commands import resolve_configs
+        from pglab.settings import resolve_configs
         for p, settings in layers:
             for key, value in settings.items():
                 try:

@@ -73,9 +73,10 @@ import numpy as np
 
 from pglab.io import write_csv
 from pglab.runner.plan import create_sweep_dir, read_plan
-from pglab.runner.spec import (NAME_RE, SpecError, SpecLocation, check_mapping,
-                               check_positive_int, is_theory_spec, load_yaml, read_spec_text,
-                               thin_values, unknown_key_error)
+from pglab.config import YamlLocations
+from pglab.runner.spec import (NAME_RE, SpecError, check_mapping, check_positive_int,
+                               is_theory_spec, load_spec_yaml, read_spec_text, thin_values,
+                               unknown_key_error)
 from pglab.theory.methods import EXACT_METHODS, SAMPLED_METHODS
 from pglab.theory.precision import float64
 
@@ -190,13 +191,13 @@ def _as_list(value: Any) -> list:
     return value if isinstance(value, list) else [value]
 
 
-def _unique(where: SpecLocation, path: tuple, values: list) -> None:
+def _unique(where: YamlLocations, path: tuple, values: list) -> None:
     if len(set(values)) != len(values):
         dup = next(v for v in values if values.count(v) > 1)
         raise where.error(path, f"lists {dup!r} twice")
 
 
-def _sizes(where: SpecLocation, data: dict, family: str) -> tuple[int, ...]:
+def _sizes(where: YamlLocations, data: dict, family: str) -> tuple[int, ...]:
     raw = data.get("states", [10])
     values = [check_positive_int(where, ("states", i), v) for i, v in enumerate(_as_list(raw))]
     if not values:
@@ -210,7 +211,7 @@ def _sizes(where: SpecLocation, data: dict, family: str) -> tuple[int, ...]:
     return tuple(values)
 
 
-def _gammas(where: SpecLocation, data: dict) -> tuple[float, ...]:
+def _gammas(where: YamlLocations, data: dict) -> tuple[float, ...]:
     out = []
     for i, v in enumerate(_as_list(data.get("gammas", [0.9]))):
         g = _number(v)
@@ -224,7 +225,7 @@ def _gammas(where: SpecLocation, data: dict) -> tuple[float, ...]:
     return tuple(out)
 
 
-def _seeds(where: SpecLocation, data: dict) -> tuple[int, ...]:
+def _seeds(where: YamlLocations, data: dict) -> tuple[int, ...]:
     out = []
     for i, v in enumerate(_as_list(data.get("seeds", [0]))):
         if isinstance(v, bool) or not isinstance(v, int) or v < 0:
@@ -237,7 +238,7 @@ def _seeds(where: SpecLocation, data: dict) -> tuple[int, ...]:
     return tuple(out)
 
 
-def _step_size(where: SpecLocation, path: tuple, value: Any) -> StepSize:
+def _step_size(where: YamlLocations, path: tuple, value: Any) -> StepSize:
     x = _number(value)
     if x is not None:
         if x <= 0:
@@ -258,7 +259,7 @@ def _step_size(where: SpecLocation, path: tuple, value: Any) -> StepSize:
                             f"K > 0, got {value!r}")
 
 
-def _regulariser(where: SpecLocation, path: tuple, value: Any) -> float | None:
+def _regulariser(where: YamlLocations, path: tuple, value: Any) -> float | None:
     if value == "auto":
         return None
     x = _number(value)
@@ -267,7 +268,7 @@ def _regulariser(where: SpecLocation, path: tuple, value: Any) -> float | None:
     return x
 
 
-def _method(where: SpecLocation, name: str, raw: Any, study: dict) -> MethodSpec:
+def _method(where: YamlLocations, name: str, raw: Any, study: dict) -> MethodSpec:
     path = ("methods", name)
     if name not in EXACT_METHODS:
         if name in SAMPLED_METHODS:
@@ -305,7 +306,7 @@ def _method(where: SpecLocation, name: str, raw: Any, study: dict) -> MethodSpec
     return spec
 
 
-def _check_entropy_steps(where: SpecLocation, path: tuple, spec: MethodSpec, study: dict) -> None:
+def _check_entropy_steps(where: YamlLocations, path: tuple, spec: MethodSpec, study: dict) -> None:
     """Cen et al.'s update needs 0 < η ≤ (1−γ)/τ; check it for every γ before anything runs.
 
     With τ auto, (1−γ)/τ = 4 log|A|/ε for every γ; the default step is half the limit."""
@@ -326,7 +327,7 @@ def _check_entropy_steps(where: SpecLocation, path: tuple, spec: MethodSpec, stu
 
 def parse_theory_study(text: str, source: str = "<string>") -> TheoryStudy:
     """Parse and validate a theory study; raises `SpecError` naming the file, line and key."""
-    data, where = load_yaml(text, source, TOP_KEYS)
+    data, where = load_spec_yaml(text, source, TOP_KEYS)
     if data.get("kind") != "theory":
         raise where.error(("kind",), f"a theory study says 'kind: theory', got "
                                      f"{data.get('kind')!r}")

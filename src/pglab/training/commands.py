@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -10,14 +9,12 @@ from typing import Any, Literal
 
 import numpy as np
 import tyro
-import yaml
 
-from pglab.config import apply_overrides, parse_assignments
-from pglab.runtime import parse_cpu
+from pglab.agents import ALGORITHMS, PRESETS
 
-AlgoName = Literal["ddpg", "td3", "sac", "td3-ald", "reinforce", "a2c", "npg", "trpo", "ppo",
-                   "ppo-kl"]
-PresetName = Literal["a", "b", "c", "d", "e"]
+# The registries are the one list of names; tyro shows these choices in --help.
+AlgoName = Literal[tuple(ALGORITHMS)]  # type: ignore[valid-type]
+PresetName = Literal[tuple(PRESETS)]  # type: ignore[valid-type]
 
 
 @dataclass(frozen=True)
@@ -56,130 +53,18 @@ class Train:
     """CPUs for training: auto (several --seeds and several allowed CPUs: one process per CPU, each training a contiguous group of the seeds pinned to its CPU; else the least busy CPU, plus an idle second one that steps the envs while TD3's critic-only updates run), one (one process on the least busy CPU only; use it when several trainings share the machine), none (unpinned; ~40% slower here), a CPU index N, or N,M (updates on N, envs on M). auto's groups give each seed the numbers of one process up to the rounding of batched kernels."""
 
 
-def _load_yaml(path: Path) -> dict:
-    try:
-        text = path.read_text()
-    except OSError as e:
-        raise ValueError(f"--config {path}: cannot read ({e.strerror})") from None
-    try:
-        data = yaml.safe_load(text) or {}
-    except yaml.YAMLError as e:
-        mark = getattr(e, "problem_mark", None)
-        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        raise ValueError(f"--config {path}: invalid YAML{where}: "
-                         f"{getattr(e, 'problem', e)}") from None
-    if not isinstance(data, dict):
-        raise ValueError(f"--config {path}: expected a mapping of settings, got "
-                         f"{type(data).__name__}")
-    return data
-
-
-_TOP = ("algo", "env", "preset", "steps", "seed", "seeds")
-
-
-def _split_settings(settings: dict, agent_cfg: Any, loop_cfg: Any) -> tuple[dict, dict]:
-    agent_fields = {f.name for f in dataclasses.fields(agent_cfg)}
-    loop_fields = {f.name for f in dataclasses.fields(loop_cfg)}
-    agent, loop = {}, {}
-    for key, value in settings.items():
-        if key in ("agent", "loop") and isinstance(value, dict):
-            (agent if key == "agent" else loop).update(value)
-            continue
-        section, _, name = key.rpartition(".")
-        if section == "agent" or (not section and name in agent_fields):
-            agent[name] = value
-        elif section == "loop" or (not section and name in loop_fields):
-            loop[name] = value
-        else:
-            # Unknown: let apply_overrides name the closest field of either config.
-            agent[key] = value
-    return agent, loop
-
-
-def resolve_configs(algo: str, preset: str | None, layers: list[tuple[str, dict]]
-                    ) -> tuple[Any, Any]:
-    """The validated (agent, loop) configs of ``algo``/``preset`` with each layer of settings
-    applied in turn; a layer is (source name for messages, {key: value}) with flat keys,
-    ``agent.``/``loop.`` prefixes or ``agent:``/``loop:`` sub-mappings."""
-    from pglab.agents import agent_config
-    from pglab.training.offpolicy import default_loop_config
-
-    agent = agent_config(algo, preset)
-    loop = default_loop_config(algo)
-    for source, settings in layers:
-        a, l = _split_settings(settings, agent, loop)
-        try:
-            agent = apply_overrides(agent, a, source=source)
-        except ValueError as e:
-            if "unknown key" in str(e) and a:
-                loop_names = {f.name for f in dataclasses.fields(loop)}
-                raise ValueError(f"{e} (loop settings: {', '.join(sorted(loop_names))})") \
-                    from None
-            raise
-        loop = apply_overrides(loop, l, source=source)
-    return agent, loop
-
-
-def build_spec(cfg: Train, settings: dict | None = None):
-    """Resolve CLI options, YAML, ``settings`` (the Python API's ``config`` dict) and --set
-    into a validated `RunSpec`."""
-    from pglab.training.offpolicy import RunSpec
+def run_spec_of(cfg: Train) -> Any:
+    """The validated `RunSpec` of ``pglab train``'s options (`pglab.settings`)."""
+    from pglab.settings import build_run_spec, resume_run_spec
 
     if cfg.resume:
-        return resume_spec(cfg)
-    file_settings = _load_yaml(cfg.config) if cfg.config else {}
-    file_settings.update(settings or {})
-    top = {k: file_settings.pop(k) for k in _TOP if k in file_settings}
-    algo = cfg.algo or top.get("algo")
-    env = cfg.env or top.get("env")
-    preset = cfg.preset or top.get("preset")
-    if algo is None:
-        raise ValueError("--algo is required (ddpg, td3, sac, td3-ald, reinforce, a2c, npg, "
-                         "trpo, ppo or ppo-kl)")
-    if env is None:
-        raise ValueError("--env is required, e.g. --env HalfCheetah-v5")
-    if cfg.out is None:
-        raise ValueError("--out is required: the run directory to write")
-    if cfg.seed is not None and cfg.seeds:
-        raise ValueError("give either --seed S or --seeds S1 S2 ..., not both")
-    seeds = tuple(cfg.seeds) if cfg.seeds else (
-        (cfg.seed,) if cfg.seed is not None else tuple(np.atleast_1d(top.get("seeds", top.get(
-            "seed", 0))).tolist()))
-    agent, loop = resolve_configs(algo, preset, [("--config" if cfg.config else "config",
-                                                  file_settings),
-                                                 ("--set", parse_assignments(cfg.set))])
-    loop_changes = {k: v for k, v in (("steps", cfg.steps or top.get("steps")),
-                                      ("eval_every", cfg.eval_every),
-                                      ("eval_episodes", cfg.eval_episodes)) if v is not None}
-    loop = apply_overrides(loop, loop_changes, source="option")
-    return RunSpec(algo=algo, env_id=env, seeds=seeds, out=cfg.out, agent=agent, loop=loop,
-                   preset=preset, tensorboard=cfg.tensorboard, cpu=parse_cpu(cfg.cpu))
-
-
-def resume_spec(cfg: Train):
-    from pglab.agents import agent_config
-    from pglab.training.offpolicy import RunSpec, default_loop_config
-    from pglab.training.rundir import read_json
-
-    if cfg.out is None:
-        raise ValueError("--resume needs --out, the run directory to continue")
-    out = Path(cfg.out)
-    if (out / "config.json").exists():
-        configs, seed_dirs = [read_json(out / "config.json")], False
-    else:
-        configs = [read_json(p) for p in sorted(out.glob("seed=*/config.json"))]
-        seed_dirs = True
-    if not configs:
-        raise ValueError(f"--resume: {out} holds no run (no config.json, no seed=*/config.json)")
-    first = configs[0]
-    base = agent_config(first["algo"], first.get("preset"))
-    agent = apply_overrides(base, first["agent"], source=f"{out}/config.json")
-    loop = apply_overrides(default_loop_config(first["algo"]), {**first["loop"], "steps": cfg.steps or first["steps"]},
-                           source=f"{out}/config.json")
-    seeds = tuple(sorted(int(c["seed"]) for c in configs))
-    return RunSpec(algo=first["algo"], env_id=first["env_id"], seeds=seeds, out=out,
-                   agent=agent, loop=loop, preset=first.get("preset"), seed_dirs=seed_dirs,
-                   tensorboard=cfg.tensorboard, cpu=parse_cpu(cfg.cpu))
+        return resume_run_spec(cfg.out, steps=cfg.steps, tensorboard=cfg.tensorboard,
+                               cpu=cfg.cpu)
+    return build_run_spec(cfg.algo, cfg.env, out=cfg.out, steps=cfg.steps, seed=cfg.seed,
+                          seeds=cfg.seeds, preset=cfg.preset, config_file=cfg.config,
+                          assignments=cfg.set, eval_every=cfg.eval_every,
+                          eval_episodes=cfg.eval_episodes, tensorboard=cfg.tensorboard,
+                          cpu=cfg.cpu)
 
 
 def train(cfg: Train) -> int:
@@ -188,7 +73,7 @@ def train(cfg: Train) -> int:
     from pglab.api import run_spec
 
     console = Console(stderr=True)
-    for run in run_spec(build_spec(cfg), quiet=cfg.quiet):
+    for run in run_spec(run_spec_of(cfg), quiet=cfg.quiet):
         s = run.summary or {}
         console.print(f"{run.dir}: step {s.get('step')}, final eval return "
                       f"{s.get('final_return_mean', float('nan')):.2f}", highlight=False)
@@ -211,26 +96,15 @@ class Eval:
     """Print the result as JSON."""
 
 
-def load_agent_state(progs: Any, ckpt: Path) -> Any:
-    """The checkpointed agent state of one seed, as a batch of one raw state."""
-    import jax
-
-    from pglab.training.checkpoint import load_pytree
-
-    template = progs.init_states([0])
-    state, _ = load_pytree(progs.typed(jax.tree_util.tree_map(lambda x: x[0], template)),
-                           ckpt / "agent.npz")
-    return jax.tree_util.tree_map(lambda x: x[None], progs.raw(state))
-
-
 def evaluate_run(cfg: Eval) -> int:
     from pglab.api import evaluate, load_policy
     from pglab.envs import make_env
+    from pglab.settings import resume_run_spec
 
     if cfg.episodes < 1:
         raise ValueError(f"--episodes must be >= 1, got {cfg.episodes}")
     policy = load_policy(cfg.run_dir)
-    spec = resume_spec(Train(out=cfg.run_dir, resume=True, cpu="none"))
+    spec = resume_run_spec(cfg.run_dir, cpu="none")
     if cfg.video is not None:
         try:
             import imageio.v2 as imageio
