@@ -127,7 +127,8 @@ def _td3_vs_td3_ald(out, quiet):
 
     from pglab.agents import agent_config
     from pglab.results import learning_curve, plot_learning_curves
-    from pglab.training.offpolicy import LoopConfig, RunSpec, run_dirs, train
+    from pglab.training.offpolicy import train
+    from pglab.training.spec import LoopConfig, RunSpec, run_dirs
 
     loop = LoopConfig(steps=DEEP_STEPS, learning_starts=1_000, eval_every=1_000,
                       eval_episodes=3, log_every=1_000)
@@ -177,8 +178,7 @@ def _ppo_vs_trpo(out, quiet):
     from pglab.agents import agent_config
     from pglab.results import learning_curve, plot_learning_curves
     from pglab.training import train
-    from pglab.training.offpolicy import RunSpec, run_dirs
-    from pglab.training.onpolicy import OnPolicyLoopConfig
+    from pglab.training.spec import OnPolicyLoopConfig, RunSpec, run_dirs
 
     loop = OnPolicyLoopConfig(steps=ONPOLICY_STEPS, eval_every=5_000, eval_episodes=3)
     # PPO with rl-baselines3-zoo's CartPole settings; TRPO with its defaults.
@@ -205,11 +205,11 @@ def _ppo_vs_trpo(out, quiet):
 
 
 def _bandit(out, quiet):
-    from pglab.envs import bandit
+    from pglab.bandit_study import bandit_study, plot_bandit
 
     with status("continuous bandit: Langevin actor vs action noise", quiet):
-        study = bandit.bandit_study(seeds=20)
-    bandit.plot_bandit(study, out / "bandit.png")
+        study = bandit_study(seeds=20)
+    plot_bandit(study, out / "bandit.png")
     cfg = study["config"]
     rows = [{"strategy": name, "seeds": len(study["seeds"]),
              "reached global max": float(res["hit_rate"]),

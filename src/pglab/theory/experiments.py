@@ -52,11 +52,6 @@ def build_mdp(name: str, states: int | None = None, actions: int = 3, gamma: flo
                      f"got {name!r}")
 
 
-def _finite_or_none(x):
-    x = float(x)
-    return x if math.isfinite(x) else None
-
-
 @float64
 def run_method(mdp: mdps.FiniteMDP, algo: str, iters: int, step_size: float | None = None,
                tau: float = 0.1, lam: float = 0.01, eps: float | None = None, seed: int = 0,
