@@ -10,6 +10,7 @@ import time
 import pglab.training
 from pglab.runner import backends, expand, parse_sweep
 from pglab.runner.plan import tasks_of
+from pglab.runner.status import SweepStatus
 
 SPEC = """\
 name: grid
@@ -65,7 +66,7 @@ def test_a_failing_batch_is_retried_point_by_point(tmp_path, monkeypatch):
 
     monkeypatch.setattr(pglab.training, "train_batch", batch)
     monkeypatch.setattr(pglab.training, "train", one)
-    status = backends.SweepStatus([task])
+    status = SweepStatus([task])
     backends._run_local([task], status)
     assert alone == list(task.specs)
     assert list(status.failed) == [0] and str(bad.out) in status.failed[0]
@@ -83,7 +84,7 @@ def test_a_run_another_process_trains_is_skipped_and_reported(tmp_path):
         stdout=subprocess.PIPE, text=True)
     try:
         assert holder.stdout.readline().strip() == "held"
-        status = backends.SweepStatus([task])
+        status = SweepStatus([task])
         backends._run_local([task], status)
     finally:
         holder.kill()
@@ -97,8 +98,8 @@ def test_a_worker_watching_the_sweep_dies_with_it():
     only on Linux): a process watching another one kills itself once that one is gone."""
     sweep = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
     worker = subprocess.Popen(
-        [sys.executable, "-c", "import sys, time; from pglab.runner import backends; "
-         "backends.die_with(int(sys.argv[1]), parent=False); print('watching', flush=True); "
+        [sys.executable, "-c", "import sys, time; from pglab.processes import die_with; "
+         "die_with(int(sys.argv[1]), parent=False); print('watching', flush=True); "
          "time.sleep(60)", str(sweep.pid)], stdout=subprocess.PIPE, text=True)
     try:
         assert worker.stdout.readline().strip() == "watching"

@@ -17,8 +17,8 @@ so a retried or rerun task never duplicates or loses rows, and rerunning a whole
 continues it. A run directory is trained by one process at a time (its lock,
 `pglab.training.lock`): a run that another process is training is skipped and reported.
 
-Workers die with the process that launched them: a pool worker gets the parent-death signal
-(Linux) and, everywhere, a watchdog thread on its parent; a Ray task on the driver's host
+Workers die with the process that launched them (`pglab.processes.die_with`): a pool worker
+gets the parent-death signal (Linux) and, everywhere, a watchdog thread on its parent; a Ray task on the driver's host
 watches the driver. Without that, a killed sweep's workers went on training their runs
 beside the rerun's workers.
 """
@@ -26,113 +26,20 @@ beside the rerun's workers.
 from __future__ import annotations
 
 import concurrent.futures as cf
-import ctypes
 import dataclasses
 import multiprocessing
 import os
-import signal
 import socket
-import sys
-import threading
-import time
-from pathlib import Path
 from typing import Any, Callable, Sequence
 
+from pglab.processes import die_with
 from pglab.runner.plan import Plan, Task, tasks_of
+from pglab.runner.status import StatusDisplay, SweepStatus
 from pglab.runtime import configure_cpu
 
-__all__ = ["BACKENDS", "run_plan", "SweepStatus"]
+__all__ = ["BACKENDS", "default_max_lanes", "run_plan"]
 
 BACKENDS = ("local", "process", "ray")
-
-
-# ---------------------------------------------------------------------------------------
-# progress: read from the run directories, so every backend reports the same way
-
-
-def _last_step(run_dir: Path) -> int:
-    if (run_dir / "done.json").exists():
-        return -1
-    path = run_dir / "train.csv"
-    try:
-        with open(path, "rb") as f:
-            f.seek(0, os.SEEK_END)
-            f.seek(max(0, f.tell() - 4096))
-            lines = f.read().decode(errors="replace").strip().splitlines()
-        return int(float(lines[-1].split(",", 1)[0])) if len(lines) > 1 else 0
-    except (OSError, ValueError, IndexError):
-        return 0
-
-
-class SweepStatus:
-    """Runs done / running / failed / left, env steps so far, rate and ETA."""
-
-    def __init__(self, tasks: Sequence[Task]):
-        self.tasks = list(tasks)
-        self.running: set[int] = set()
-        self.failed: dict[int, str] = {}
-        self.t0 = time.perf_counter()
-        self.steps0 = self.steps_done()
-        self.lock = threading.Lock()
-
-    def steps_done(self) -> int:
-        total = 0
-        for t in self.tasks:
-            for d in t.run_dirs:
-                s = _last_step(d)
-                total += t.steps if s < 0 else min(s, t.steps)
-        return total
-
-    def counts(self) -> dict[str, int]:
-        runs = [(i, d) for i, t in enumerate(self.tasks) for d in t.run_dirs]
-        done = sum((d / "done.json").exists() for _, d in runs)
-        running = sum(1 for i, d in runs if i in self.running and not (d / "done.json").exists())
-        # A failed batch may have finished some of its grid points (see _run_local).
-        failed = sum(1 for i, d in runs if i in self.failed and not (d / "done.json").exists())
-        return {"done": done, "running": running, "failed": failed,
-                "left": len(runs) - done - running - failed}
-
-    def line(self) -> str:
-        c = self.counts()
-        total = sum(t.steps * len(t.run_dirs) for t in self.tasks)
-        done = self.steps_done()
-        dt = time.perf_counter() - self.t0
-        rate = (done - self.steps0) / dt if dt > 0 else 0.0
-        eta = (total - done) / rate if rate > 0 else float("nan")
-        eta_s = "–" if eta != eta else time.strftime("%H:%M:%S", time.gmtime(eta))
-        return (f"runs: {c['done']} done, {c['running']} running, {c['failed']} failed, "
-                f"{c['left']} left · {done:,}/{total:,} env steps · {rate:,.0f} steps/s · "
-                f"ETA {eta_s}")
-
-
-class StatusDisplay:
-    """A rich status line refreshed from the run directories every `period` seconds."""
-
-    def __init__(self, status: SweepStatus, quiet: bool, period: float = 2.0):
-        self.status, self.quiet, self.period = status, quiet, period
-        self._stop = threading.Event()
-
-    def __enter__(self):
-        if self.quiet:
-            return self
-        from rich.console import Console
-        self.console = Console(stderr=True)
-        self.live = self.console.status(self.status.line())
-        self.live.__enter__()
-        self.thread = threading.Thread(target=self._loop, daemon=True)
-        self.thread.start()
-        return self
-
-    def _loop(self):
-        while not self._stop.wait(self.period):
-            self.live.update(self.status.line())
-
-    def __exit__(self, *exc):
-        self._stop.set()
-        if not self.quiet:
-            self.thread.join()
-            self.live.__exit__(*exc)
-            self.console.print(self.status.line(), highlight=False)
 
 
 # ---------------------------------------------------------------------------------------
@@ -166,48 +73,6 @@ def _run_task(specs: Sequence[Any]) -> list[str]:
         except ValueError as e:
             errors.append(str(e))
     return errors
-
-
-_PR_SET_PDEATHSIG = 1
-_watched: set[int] = set()
-
-
-def die_with(pid: int, parent: bool) -> None:
-    """SIGKILL this process as soon as process ``pid`` (its ``parent``, or another process
-    on this host) is gone; once per process and pid."""
-    if pid in _watched:
-        return
-    _watched.add(pid)
-    if parent and sys.platform.startswith("linux"):
-        try:
-            ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL),
-                                                    0, 0, 0)
-        except (OSError, AttributeError):
-            pass
-    # The signal fires only for a parent that dies after prctl, and only on Linux; the
-    # watchdog covers the rest (and the Ray case, where the driver is not the parent).
-    alive = (lambda: os.getppid() == pid) if parent else (lambda: _alive(pid))
-    threading.Thread(target=_watch, args=(alive,), name="pglab-parent-watch",
-                     daemon=True).start()
-
-
-def _watch(alive: Callable[[], bool], period: float = 0.5) -> None:
-    while alive():
-        time.sleep(period)
-    os.kill(os.getpid(), signal.SIGKILL)
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    try:   # a killed process nobody has reaped yet is a zombie: dead for our purpose
-        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
-    except (OSError, IndexError):
-        return True
 
 
 def _run_local(tasks: list[Task], status: SweepStatus, **_: Any) -> None:

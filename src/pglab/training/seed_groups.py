@@ -158,7 +158,7 @@ def train_seed_groups(spec: Any, groups: Sequence[SeedGroup], quiet: bool = Fals
         one type are joined into one message, as `RunLocked` joins its runs), after every
         other group has ended. ChildProcessError: a group process died without a reply.
     """
-    from pglab.runner.backends import StatusDisplay, SweepStatus
+    from pglab.runner.status import StatusDisplay, SweepStatus
     from pglab.runner.plan import Task
     from pglab.training.offpolicy import run_dirs
 
@@ -232,7 +232,7 @@ def serve_group(payload: tuple[bytes, bytes]) -> None:
     os.dup2(2, 1)
     parent, what = pickle.loads(payload[0]), "its seeds"
     try:
-        from pglab.runner.backends import die_with
+        from pglab.processes import die_with
         from pglab.runtime import configure_cpu
 
         die_with(parent, parent=True)
