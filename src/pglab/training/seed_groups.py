@@ -22,8 +22,8 @@ re-imports the caller's ``__main__``: a script calling `pglab.train` without a
 trains quietly, and pickles back its summaries or its exception, which the parent raises
 with the same type and message once every group has ended: a failure in one group does
 not stop the others, and a rerun resumes whatever was interrupted. Group processes die
-with the parent (`pglab.runner.backends.die_with`: the parent-death signal and a
-watchdog), so a killed ``pglab train`` leaves nothing training behind.
+with the parent (`pglab.processes.die_with`: the parent-death signal and a watchdog), so a
+killed ``pglab train`` leaves nothing training behind.
 """
 
 from __future__ import annotations
@@ -158,8 +158,8 @@ def train_seed_groups(spec: Any, groups: Sequence[SeedGroup], quiet: bool = Fals
         one type are joined into one message, as `RunLocked` joins its runs), after every
         other group has ended. ChildProcessError: a group process died without a reply.
     """
-    from pglab.runner.status import StatusDisplay, SweepStatus
     from pglab.runner.plan import Task
+    from pglab.runner.status import StatusDisplay, SweepStatus
     from pglab.training.offpolicy import run_dirs
 
     specs = [group_spec(spec, g) for g in groups]
@@ -189,7 +189,7 @@ def train_seed_groups(spec: Any, groups: Sequence[SeedGroup], quiet: bool = Fals
                     err = r.error()
                     if err is not None:
                         status.failed[i] = str(err)
-                        if not quiet:
+                        if left and not quiet:   # the others go on: say so now
                             console.print(f"{r.group.label}: error: {err}", highlight=False,
                                           markup=False)
     finally:
