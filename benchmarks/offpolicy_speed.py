@@ -13,13 +13,21 @@ alternating pglab and SB3 for `--repeats` rounds; the table gives medians:
 1. single seed: pglab (1 seed) vs SB3 (1 seed);
 2. `--seeds` seeds: pglab's seeds in one process (aggregate = seeds × per-seed rate) vs
    SB3 running the seeds one after another, whose aggregate is its single-seed rate;
-3. peak memory (VmHWM, the child's maximum resident set) of every measurement.
+3. `--seeds` seeds on two cores: what `pglab train --seeds` does on a machine with two
+   allowed CPUs (the worker restricts itself to the first two, like ``taskset -c A,B``):
+   the seeds in two per-core groups, one process each (`pglab.training.seed_groups`;
+   aggregate = the sum of the groups' rates), vs two SB3 processes started at once, one
+   seed each (aggregate = the sum of their rates); the target is ≥ 4× that pair;
+4. peak memory (VmHWM, the child's maximum resident set) of every measurement (case 3:
+   the largest process).
 
 How each side is timed. pglab: the child first runs a short untimed training with the same
 agent config and number of seeds, so the jitted programs are compiled and cached; the timed
 run logs a train.csv row every 1000 steps, and the measured time is the difference of the
 rows' `wall_time` at the end of the warm-up and at the last step (evaluation at step 0 and
-at the end falls outside it). SB3: a callback records the time when `num_timesteps`
+at the end falls outside it). Case 3's group processes start fresh and compile on their
+first update, just after the warm-up, so their segment starts at the first train.csv row
+after that (one log interval later) and ends at the last step. SB3: a callback records the time when `num_timesteps`
 reaches `learning_starts` and at the end of `learn()`; there is no evaluation callback.
 
 SB3 needs torch, which pglab must never depend on, so it runs in its own venv:
@@ -125,6 +133,61 @@ def worker_pglab(args) -> dict:
             "cpu_devices": len(jax.devices("cpu"))}
 
 
+def groups_log_every(warmup: int, measure_steps: int) -> int:
+    """Case 3's train.csv interval: the usual one where the measured segment spans at least
+    two, else a fifth of the segment (`--quick`)."""
+    every = log_every_for(warmup)
+    return every if measure_steps >= 2 * every else max(1, measure_steps // 5)
+
+
+def worker_pglab_groups(args) -> dict:
+    """`pglab train --seeds` on two CPUs: `pglab.training.train` with ``cpu="auto"`` in a
+    process allowed two CPUs, which trains the seeds as two per-core groups."""
+    import pglab
+
+    pglab.configure_cpu()
+    import csv
+    import dataclasses
+    import resource
+
+    from pglab.agents import agent_config
+    from pglab.training import train
+    from pglab.training.offpolicy import LoopConfig, RunSpec
+    from pglab.training.seed_groups import seed_groups
+
+    allowed = sorted(os.sched_getaffinity(0))
+    if len(allowed) < 2:
+        raise SystemExit("offpolicy_speed: case 3 needs two allowed CPUs")
+    os.sched_setaffinity(0, set(allowed[:2]))
+    cfg = dataclasses.replace(agent_config("td3"), actor_hidden=HIDDEN, critic_hidden=HIDDEN,
+                              activation="tanh", batch_size=BATCH)
+    steps = args.warmup + args.measure_steps
+    every = groups_log_every(args.warmup, args.measure_steps)
+    start = (args.warmup // every + 1) * every   # the first row after the first update
+    loop = LoopConfig(steps=steps, learning_starts=args.warmup, buffer_size=BUFFER,
+                      eval_every=10 ** 9, eval_episodes=1, log_every=every)
+    with tempfile.TemporaryDirectory(prefix="offpolicy_speed_") as tmp:
+        spec = RunSpec("td3", ENV_ID, seeds=tuple(range(args.n_seeds)), out=Path(tmp) / "run",
+                       agent=cfg, loop=loop)   # cpu="auto", as `pglab train` builds it
+        groups = seed_groups(spec)
+        t0 = time.perf_counter()
+        train(spec, quiet=True)
+        run_s = time.perf_counter() - t0
+        rates, measured = [], []
+        for g in groups:
+            with open(spec.out / f"seed={g.seeds[0]}" / "train.csv", newline="") as f:
+                wall = {int(float(r["step"])): float(r["wall_time"]) for r in csv.DictReader(f)}
+            measured.append(wall[steps] - wall[start])
+            rates.append(len(g.seeds) * (steps - start) / measured[-1])
+    aggregate = sum(rates)
+    children = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024  # kB on Linux
+    return {"impl": "pglab", "seeds": args.n_seeds, "per_seed": aggregate / args.n_seeds,
+            "aggregate": aggregate, "measured_s": max(measured), "run_s": run_s,
+            "groups": [{"cpu": g.cpu, "seeds": list(g.seeds), "aggregate": r}
+                       for g, r in zip(groups, rates)],
+            "measured_from": start, "peak_rss_mib": max(peak_rss_mib(), children)}
+
+
 def worker_sb3(args) -> dict:
     import gymnasium
     import mujoco
@@ -183,6 +246,19 @@ def worker_sb3(args) -> dict:
 # the driver: runs the workers, alternating, and prints the table
 
 
+def at_once(calls: list) -> dict:
+    """Run the worker ``calls`` concurrently; one result: their rates summed, the largest
+    peak memory and the longest process."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(len(calls)) as pool:
+        res = list(pool.map(lambda call: call(), calls))
+    total = sum(x["aggregate"] for x in res)
+    return {**res[0], "seeds": len(res), "aggregate": total, "per_seed": total / len(res),
+            "peak_rss_mib": max(x["peak_rss_mib"] for x in res),
+            "process_s": max(x["process_s"] for x in res)}
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--measure-steps", type=int, default=5000,
@@ -191,7 +267,8 @@ def main():
                     help="random warm-up steps before the first update (default 10000)")
     ap.add_argument("--repeats", type=int, default=3, help="alternating rounds (default 3)")
     ap.add_argument("--seeds", type=int, default=5,
-                    help="seeds of case 2, pglab in one process (default 5; 1 skips it)")
+                    help="seeds of cases 2 (pglab in one process) and 3 (pglab's "
+                         "per-core groups on two CPUs) (default 5; 1 skips both)")
     ap.add_argument("--quick", action="store_true",
                     help="tiny run to check that everything works: warm-up 1000, 500 "
                          "measured steps, 1 repeat (not a measurement)")
@@ -206,7 +283,8 @@ def main():
     ap.add_argument("--pglab-cpu", nargs="+", default=["auto"], metavar="CPU",
                     help="pglab's --cpu settings to measure, e.g. auto one (default auto); "
                          "the targets are judged with the first")
-    ap.add_argument("--worker", choices=("pglab", "sb3"), help=argparse.SUPPRESS)
+    ap.add_argument("--worker", choices=("pglab", "pglab-groups", "sb3"),
+                    help=argparse.SUPPRESS)
     ap.add_argument("--n-seeds", type=int, default=1, help=argparse.SUPPRESS)
     ap.add_argument("--seed", type=int, default=0, help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -217,7 +295,8 @@ def main():
         if args.worker == "sb3":
             args.torch_threads = args.torch_threads[0]
         args.pglab_cpu = args.pglab_cpu[0]   # a worker measures one setting
-        res = (worker_pglab if args.worker == "pglab" else worker_sb3)(args)
+        res = {"pglab": worker_pglab, "pglab-groups": worker_pglab_groups,
+               "sb3": worker_sb3}[args.worker](args)
         print(RESULT + json.dumps(res), flush=True)
         return
 
@@ -232,13 +311,17 @@ def main():
     pglab_python = sys.executable
     n = args.seeds
     sb3_keys = [f"sb3:{t}" for t in args.torch_threads] if peer else []
+    # Case 3: needs two CPUs and several seeds.
+    two_cores = n > 1 and len(os.sched_getaffinity(0)) >= 2
+    pair_keys = [f"sb3pair:{t}" for t in args.torch_threads] if peer and two_cores else []
     load0 = os.getloadavg()[0]
     t_all = time.perf_counter()
 
     cpus = args.pglab_cpu
     results: dict[str, list[dict]] = {**{f"pglab1:{c}": [] for c in cpus},
                                       **{f"pglabN:{c}": [] for c in cpus},
-                                      **{k: [] for k in sb3_keys}}
+                                      **{k: [] for k in sb3_keys},
+                                      "pglabG": [], **{k: [] for k in pair_keys}}
 
     def note(r, what):
         print(f"# repeat {r + 1}/{args.repeats}: {what}", file=sys.stderr, flush=True)
@@ -258,6 +341,15 @@ def main():
                 note(r, f"pglab, {n} seeds, --cpu {c}")
                 results[f"pglabN:{c}"].append(run_worker(__file__, RESULT, pglab_python, "pglab",
                                                          options, n_seeds=n, pglab_cpu=c))
+        if two_cores:
+            note(r, f"pglab, {n} seeds, per-core groups on 2 CPUs")
+            results["pglabG"].append(run_worker(__file__, RESULT, pglab_python, "pglab-groups",
+                                                options, n_seeds=n))
+        for t, key in zip(args.torch_threads, pair_keys):
+            note(r, f"SB3, two processes at once, --torch-threads {t}")
+            results[key].append(at_once([lambda seed=seed: run_worker(
+                __file__, RESULT, args.peer_python, "sb3", options, seed=seed, torch_threads=t)
+                for seed in (0, 1)]))
     total_s = time.perf_counter() - t_all
     load1 = os.getloadavg()[0]
 
@@ -269,7 +361,7 @@ def main():
 
     def sb3_label(key):
         x = results[key][0]
-        how = "default" if key == "sb3:0" else "set"
+        how = "default" if key.endswith(":0") else "set"
         return f"SB3 (torch {x['torch_threads']} thread{'s' * (x['torch_threads'] != 1)}, {how})"
 
     head1, headN = f"pglab1:{cpus[0]}", f"pglabN:{cpus[0]}"   # the targets' settings
@@ -313,6 +405,12 @@ def main():
             row(f"{n} seeds", f"pglab ({n} seeds, one process, --cpu {c})", f"pglabN:{c}", pn)
         for key in sb3_keys:
             row(f"{n} seeds", f"{sb3_label(key)}, {n} runs in sequence", key, pn, runs=n)
+    if two_cores:
+        pg = med("pglabG", "aggregate")
+        row(f"{n} seeds, 2 cores", f"pglab ({n} seeds, per-core groups: pglab train --seeds "
+            f"on 2 CPUs)", "pglabG", pg)
+        for key in pair_keys:
+            row(f"{n} seeds, 2 cores", f"{sb3_label(key)}, two processes at once", key, pg)
     print()
     print("pglab speed-up = pglab's aggregate env steps/s ÷ that row's, in the same case. "
           "Rates are over the measured segment only (updates included; process start, "
@@ -333,6 +431,22 @@ def main():
             rn = pn / sb
             print(f"case 2 ({n} seeds): pglab ÷ {vs} = {rn:.2f}× (target ≥ 8×: "
                   f"{'met' if rn >= 8 else 'not met'})")
+        if pair_keys:
+            best_pair = max(pair_keys, key=lambda k: med(k, "aggregate"))
+            rg = pg / med(best_pair, "aggregate")
+            how = f" ({sb3_label(best_pair)}, the faster)" if len(pair_keys) > 1 else ""
+            print(f"case 3 ({n} seeds on 2 cores): pglab per-core groups ÷ two SB3 processes "
+                  f"at once{how} = {rg:.2f}× (target ≥ 4×: {'met' if rg >= 4 else 'not met'})")
+    if two_cores:
+        groups = "; ".join(f"seed{'s' * (len(g['seeds']) > 1)} "
+                           f"{','.join(map(str, g['seeds']))} on CPU {g['cpu']}: "
+                           f"{g['aggregate']:,.0f}" for g in results["pglabG"][0]["groups"])
+        print(f"case 3: pglab's groups ({groups} env steps/s in repeat 1) are timed from step "
+              f"{results['pglabG'][0]['measured_from']:,} (the first row after each group "
+              f"process's first update, which compiles); SB3's pair is seeds 0 and 1 started "
+              f"together, the sum of their rates; peak RSS is the largest process's")
+    elif n > 1:
+        print("case 3 skipped: it needs two allowed CPUs")
     if n > 1:
         print(f"pglab {n}-seed aggregate ÷ pglab single-seed = {pn / p1:.2f}× "
               f"(per seed: {med(headN, 'per_seed'):,.0f} vs {p1:,.0f} steps/s)")
