@@ -206,7 +206,8 @@ def _joined(errors: list[BaseException]) -> BaseException:
     first = errors[0]
     if len(errors) > 1 and all(type(e) is type(first) for e in errors):
         try:
-            joined = type(first)("; ".join(str(e) for e in errors))
+            # dict: each message once (a missing extra fails every group alike)
+            joined = type(first)("; ".join(dict.fromkeys(str(e) for e in errors)))
         except TypeError:  # an exception with another constructor: the first one
             return first
         for e in errors:
