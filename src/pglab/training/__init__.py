@@ -17,12 +17,11 @@ def train(spec: Any, quiet: bool = False, *, cpus: Sequence[int] | None = None
     vmapped batch. Either way: the same run directories, one summary per seed in seed order.
     """
     from pglab.agents import ALGORITHMS
+    from pglab.training.seed_groups import seed_groups, train_seed_groups
 
     warn_if_cpu_unconfigured()
 
-    family = ALGORITHMS[spec.algo].family
-    from pglab.training.seed_groups import seed_groups, train_seed_groups
-
+    family = ALGORITHMS[spec.algo].family   # an unknown algorithm fails here, in this process
     groups = seed_groups(spec, cpus)
     if groups:
         return train_seed_groups(spec, groups, quiet=quiet)
