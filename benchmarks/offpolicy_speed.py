@@ -90,7 +90,8 @@ def worker_pglab(args) -> dict:
 
     from pglab.agents import agent_config
     from pglab.runtime import parse_cpu
-    from pglab.training.offpolicy import LoopConfig, RunSpec, train
+    from pglab.training.offpolicy import train
+    from pglab.training.spec import LoopConfig, RunSpec
 
     seeds = tuple(range(args.n_seeds))
     cpu = parse_cpu(args.pglab_cpu)

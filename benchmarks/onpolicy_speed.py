@@ -139,8 +139,7 @@ def worker_pglab(args) -> dict:
 
     from pglab.agents import PPOConfig
     from pglab.training import train
-    from pglab.training.offpolicy import RunSpec
-    from pglab.training.onpolicy import OnPolicyLoopConfig
+    from pglab.training.spec import OnPolicyLoopConfig, RunSpec
 
     cfg = dataclasses.replace(PPOConfig(), n_envs=args.n_envs, n_steps=ROLLOUT // args.n_envs)
     check_pglab_config(cfg)

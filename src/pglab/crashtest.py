@@ -83,8 +83,7 @@ CLOCKS = TIMINGS + ("episode_elapsed", "time_queue", "spaces")
 def run_spec(family: str, out: str | os.PathLike, steps: int | None = None) -> Any:
     """The `RunSpec` of a family's case in ``out`` (``steps``: another budget)."""
     from pglab.agents import ALGORITHMS, agent_config
-    from pglab.training.offpolicy import LoopConfig, RunSpec
-    from pglab.training.onpolicy import OnPolicyLoopConfig
+    from pglab.training.spec import LoopConfig, OnPolicyLoopConfig, RunSpec
 
     f = FAMILIES[family]
     agent = dataclasses.replace(agent_config(f["algo"]), **f["agent"])

@@ -291,7 +291,7 @@ def test_bad_hyperparameters_name_the_field(field, value, needle):
 
 
 def test_a_second_cpu_is_taken_exactly_for_agents_with_critic_only_updates():
-    """`Algorithm.host_overlap` (decided from the config, before JAX starts) must agree with
+    """`Algorithm.critic_only_updates` (decided from the config, before JAX starts) must agree with
     what the built agent does: critic-only updates that leave the policy as it is."""
     from pglab.agents import ALGORITHMS, agent_config
     for name, entry in ALGORITHMS.items():
@@ -300,7 +300,7 @@ def test_a_second_cpu_is_taken_exactly_for_agents_with_critic_only_updates():
         cfg = agent_config(name)
         agent = entry.make(cfg, 3, 1)
         has = agent.critic_step_keeps_policy and agent.policy_delay > 1
-        assert entry.host_overlap(cfg) == has, name
-    assert ALGORITHMS["td3"].host_overlap(agent_config("td3"))
-    assert not ALGORITHMS["ddpg"].host_overlap(agent_config("ddpg"))   # policy every update
-    assert not ALGORITHMS["sac"].host_overlap(agent_config("sac"))
+        assert entry.critic_only_updates(cfg) == has, name
+    assert ALGORITHMS["td3"].critic_only_updates(agent_config("td3"))
+    assert not ALGORITHMS["ddpg"].critic_only_updates(agent_config("ddpg"))   # policy every update
+    assert not ALGORITHMS["sac"].critic_only_updates(agent_config("sac"))

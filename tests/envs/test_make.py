@@ -8,7 +8,6 @@ from gymnasium import spaces
 from pglab.envs import (
     EnvSpec,
     continuous_spec,
-    freeze_obs_normalization,
     list_env_ids,
     make_env,
     obs_normalization_state,
@@ -178,30 +177,9 @@ def test_normalization_state_round_trips():
     assert not np.array_equal(state["mean"], obs_normalization_state(train)["mean"])
 
 
-def test_freeze_stops_updates():
-    env = make_env("Pendulum-v1", seed=0, normalize_obs=True)
-    _run(env, 20, seed=0)
-    freeze_obs_normalization(env, True)
-    before = obs_normalization_state(env)
-    env.action_space.seed(1)
-    obs = _run(env, 20, seed=1)
-    after = obs_normalization_state(env)
-    for key in before:
-        np.testing.assert_array_equal(after[key], before[key])
-    # Frozen observations are the raw ones scaled by the frozen statistics.
-    raw = _run(make_env("Pendulum-v1", seed=1), 20, seed=1)
-    np.testing.assert_allclose(obs, (raw - before["mean"]) / np.sqrt(before["var"] + 1e-8),
-                               rtol=1e-5, atol=1e-5)
-    freeze_obs_normalization(env, False)
-    env.step(env.action_space.sample())
-    assert obs_normalization_state(env)["count"] == before["count"] + 1
-
-
 def test_normalization_helpers_without_wrapper_and_bad_state():
     plain = make_env("Pendulum-v1")
     assert obs_normalization_state(plain) is None
-    with pytest.raises(ValueError, match="normalize_obs=True"):
-        freeze_obs_normalization(plain, True)
     with pytest.raises(ValueError, match="normalize_obs=True"):
         set_obs_normalization_state(plain, {"mean": 0, "var": 1, "count": 1})
 

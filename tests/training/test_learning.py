@@ -13,7 +13,8 @@ import dataclasses
 import pytest
 
 from pglab.agents import agent_config
-from pglab.training.offpolicy import LoopConfig, RunSpec, train
+from pglab.training.offpolicy import train
+from pglab.training.spec import LoopConfig, RunSpec
 
 LOOP = LoopConfig(steps=10_000, learning_starts=1_000, eval_every=2_500, eval_episodes=5,
                   log_every=2_500)

@@ -18,7 +18,8 @@ import pytest
 from pglab.agents import agent_config
 from pglab.cli import main
 from pglab.training.checkpoint import latest_checkpoint, load_pytree
-from pglab.training.offpolicy import LoopConfig, RunSpec, TrainingDiverged, programs, train
+from pglab.training.offpolicy import programs, train
+from pglab.training.spec import LoopConfig, RunSpec, TrainingDiverged
 from pglab.training.rundir import EVAL_COLUMNS
 
 TINY = dict(actor_hidden=(16, 16), critic_hidden=(16, 16), batch_size=32)

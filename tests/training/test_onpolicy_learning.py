@@ -12,8 +12,7 @@ import pytest
 
 from pglab.agents import agent_config
 from pglab.training import train
-from pglab.training.offpolicy import RunSpec
-from pglab.training.onpolicy import OnPolicyLoopConfig
+from pglab.training.spec import OnPolicyLoopConfig, RunSpec
 
 # rl-baselines3-zoo's CartPole-v1 PPO settings (the MuJoCo defaults are tuned for 1M steps).
 PPO_CARTPOLE = dict(n_envs=8, n_steps=32, minibatch_size=256, gae_lambda=0.8, gamma=0.98,

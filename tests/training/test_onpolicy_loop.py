@@ -17,8 +17,7 @@ from pglab.agents import agent_config
 from pglab.cli import main
 from pglab.training import train
 from pglab.training.checkpoint import latest_checkpoint, list_checkpoints
-from pglab.training.offpolicy import RunSpec, TrainingDiverged
-from pglab.training.onpolicy import OnPolicyLoopConfig
+from pglab.training.spec import OnPolicyLoopConfig, RunSpec, TrainingDiverged
 from pglab.training.rundir import EVAL_COLUMNS, ONPOLICY_TRAIN_COLUMNS
 
 TINY = dict(policy_hidden=(16,), value_hidden=(16,), n_steps=64, n_envs=2)

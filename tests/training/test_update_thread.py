@@ -1,19 +1,20 @@
-"""Jitted calls on a thread of their own: order, results and errors come back as inline."""
+"""The off-policy loop's placement of its jitted calls: order, results and errors come back
+as inline, and a second CPU (an update thread) only for agents with critic-only updates."""
 
 import os
 import threading
 
 import pytest
 
-from pglab.runtime import TrainingCPUs
-from pglab.training.update_thread import update_calls
+from pglab.training.update_thread import placed_updates
 
 CPU = min(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None
+needs_affinity = pytest.mark.skipif(CPU is None, reason="no sched_setaffinity")
 
 
-@pytest.mark.parametrize("cpus", [TrainingCPUs(CPU), TrainingCPUs(CPU, CPU)],
-                         ids=["inline", "thread"])
-def test_calls_run_in_order_and_errors_reach_the_caller(cpus):
+@needs_affinity
+@pytest.mark.parametrize("cpu", [CPU, (CPU, CPU)], ids=["inline", "thread"])
+def test_calls_run_in_order_and_errors_reach_the_caller(cpu):
     seen = []
 
     def record(i):
@@ -23,17 +24,33 @@ def test_calls_run_in_order_and_errors_reach_the_caller(cpus):
     def fail():
         raise ZeroDivisionError("boom")
 
-    with update_calls(cpus) as call:
-        pending = [call(record, i) for i in range(5)]
-        bad = call(fail)
-        after = call(record, 5)
-        assert [p.result() for p in pending] == [0, 1, 4, 9, 16]
+    with placed_updates(cpu, critic_only_updates=True) as updates:
+        assert updates.overlaps == isinstance(cpu, tuple)
+        assert updates.settle() is None   # nothing in flight
+        assert [updates.run(record, i) for i in range(3)] == [0, 1, 4]
+        updates.begin(record, 3)
+        with pytest.raises(AssertionError, match="settle"):
+            updates.begin(record, 99)    # one call in flight at a time
+        assert updates.run(record, 4) == 16   # runs after the one in flight
+        assert updates.settle() == 9 and updates.settle() is None
+        updates.begin(fail)
         with pytest.raises(ZeroDivisionError, match="boom"):
-            bad.result()
-        assert after.result() == 25   # the thread goes on after an error
+            updates.settle()
+        with pytest.raises(ZeroDivisionError, match="boom"):
+            updates.run(fail)
+        assert updates.run(record, 5) == 25   # the thread goes on after an error
     assert [i for i, _ in seen] == list(range(6))
     names = {name for _, name in seen}
-    if cpus.host is None:
-        assert names == {threading.current_thread().name}
-    else:
+    if isinstance(cpu, tuple):
         assert names == {"pglab-update"}
+    else:
+        assert names == {threading.current_thread().name}
+
+
+@needs_affinity
+def test_auto_takes_no_second_cpu_without_critic_only_updates():
+    before = os.sched_getaffinity(0)
+    with placed_updates("auto", critic_only_updates=False) as updates:
+        assert not updates.overlaps
+        assert len(os.sched_getaffinity(0)) == 1   # pinned to one CPU
+    assert os.sched_getaffinity(0) == before

@@ -31,20 +31,20 @@ class Algorithm(NamedTuple):
     traced: tuple[str, ...] = ()
     """Config fields the agent reads from its state (`Agent.hyper`) rather than compiling
     in: configs that differ only in them share compiled programs, and may share a batch."""
-    host_overlap: Callable[[Any], bool] = lambda cfg: False
-    """Whether a config has critic-only updates (`Agent.critic_step_keeps_policy`) that the
-    off-policy loop can run while the host steps the envs; decided before JAX starts, so
-    that `pglab.runtime.training_cpus` can size XLA's threads."""
+    critic_only_updates: Callable[[Any], bool] = lambda cfg: False
+    """Whether a config's agent makes updates that leave its policy unchanged
+    (`Agent.critic_step_keeps_policy` with ``policy_delay`` > 1), read from the config
+    alone, without building the agent or starting JAX."""
 
 
 ALGORITHMS: dict[str, Algorithm] = {
     "ddpg": Algorithm(ddpg_config, make_td3, "DDPG as re-implemented in the TD3 paper",
-                      traced=TRACED_FIELDS, host_overlap=has_critic_only_updates),
+                      traced=TRACED_FIELDS, critic_only_updates=has_critic_only_updates),
     "td3": Algorithm(TD3Config, make_td3, "TD3 (Fujimoto et al. 2018)", traced=TRACED_FIELDS,
-                     host_overlap=has_critic_only_updates),
+                     critic_only_updates=has_critic_only_updates),
     "td3-ald": Algorithm(td3_ald_config, make_td3,
                          "TD3 with the annealed preconditioned Langevin actor",
-                         traced=TRACED_FIELDS, host_overlap=has_critic_only_updates),
+                         traced=TRACED_FIELDS, critic_only_updates=has_critic_only_updates),
     "sac": Algorithm(SACConfig, make_sac, "SAC with learned temperature (Haarnoja et al. 2018b)"),
     "reinforce": Algorithm(ReinforceConfig, make_reinforce,
                            "REINFORCE with reward-to-go and a learned baseline (Williams 1992)",

@@ -43,8 +43,8 @@ class Agent(NamedTuple):
             fields `pglab.agents.Algorithm.traced` names).
         critic_step_keeps_policy: an update with ``update_actor=False`` leaves every field
             `explore` reads unchanged, and `explore` returns its state unchanged (TD3's
-            delayed policy updates). The loop then computes the next collection action
-            *before* such an update, so the update can run while the host steps the envs.
+            delayed policy updates): the collection action is the same before such an
+            update as after it.
     """
 
     config: Any

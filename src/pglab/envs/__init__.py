@@ -4,15 +4,14 @@ space checks continuous-control agents are built from."""
 from pglab.envs.make import (
     EnvSpec,
     continuous_spec,
-    freeze_obs_normalization,
     list_env_ids,
     make_env,
     obs_normalization_state,
     set_obs_normalization_state,
 )
 
-__all__ = ["EnvSpec", "continuous_spec", "freeze_obs_normalization", "list_env_ids", "make_env",
-           "obs_normalization_state", "set_obs_normalization_state"]
+__all__ = ["EnvSpec", "continuous_spec", "list_env_ids", "make_env", "obs_normalization_state",
+           "set_obs_normalization_state"]
 
 # Exact JSON snapshots of an env's dynamic state, for mid-episode checkpoints.
 from pglab.envs.state import env_state, restore_env_state, supports_state

@@ -6,10 +6,11 @@ ends) and, optionally, running observation normalisation. Its errors are ``Value
 a message that says what to do: a misspelt id gets the close registered ids, a missing
 version gets the registered versions, a missing optional dependency gets the pip extra.
 
-The normalisation statistics are plain numpy arrays (:func:`obs_normalization_state`), so
-a checkpoint stores them without pickle and a resumed or evaluation env gets them back with
-:func:`set_obs_normalization_state`; :func:`freeze_obs_normalization` stops an evaluation
-env from drifting away from the training env's statistics.
+The wrapper's statistics are plain numpy arrays (:func:`obs_normalization_state`), so an
+env snapshot (`pglab.envs.state`) stores them without pickle and a restored env gets them
+back with :func:`set_obs_normalization_state`. pglab's training loops do not normalise in
+the env: both hold a `pglab.data.ObsNormalizer` per seed, which also normalises
+evaluation observations and the final observations of vector envs.
 
 :func:`continuous_spec` checks that an env is one the continuous-control agents can drive
 (a flat ``Box`` observation, a bounded 1-D ``Box`` action) and returns the dimensions and
@@ -33,8 +34,8 @@ from gymnasium import spaces
 from gymnasium.wrappers import NormalizeObservation, RecordEpisodeStatistics, TimeLimit
 from gymnasium.wrappers.vector import NormalizeObservation as VectorNormalizeObservation
 
-__all__ = ["EnvSpec", "continuous_spec", "freeze_obs_normalization", "list_env_ids", "make_env",
-           "obs_normalization_state", "set_obs_normalization_state"]
+__all__ = ["EnvSpec", "continuous_spec", "list_env_ids", "make_env", "obs_normalization_state",
+           "set_obs_normalization_state"]
 
 # gymnasium's own env families and the pip extra that brings each one's dependencies.
 _EXTRAS = {"mujoco": "mujoco", "box2d": "box2d", "classic_control": "classic-control",
@@ -273,29 +274,6 @@ def set_obs_normalization_state(env: Any, state: dict[str, Any]) -> None:
                          f"scalar, got {state['count']!r}.")
     norm.obs_rms.mean, norm.obs_rms.var = arrays["mean"], arrays["var"]
     norm.obs_rms.count = float(count)
-
-
-def freeze_obs_normalization(env: Any, frozen: bool = True) -> None:
-    """Stop (or resume) updating the running observation statistics.
-
-    Evaluation envs copy the training env's statistics with
-    :func:`set_obs_normalization_state` and freeze them, so evaluation neither drifts from
-    the normalisation the policy was trained with nor depends on how long it runs. This
-    sets gymnasium's ``NormalizeObservation.update_running_mean`` to ``not frozen``.
-
-    Args:
-        env: An env with a NormalizeObservation wrapper.
-        frozen: True to stop updates, False to resume them.
-
-    Raises:
-        ValueError: If env has no NormalizeObservation wrapper (check with
-            ``obs_normalization_state(env) is not None`` first where that is optional).
-    """
-    norm = _find_normalizer(env)
-    if norm is None:
-        raise ValueError(f"{env_name(env)} has no NormalizeObservation wrapper to freeze; "
-                         f"make it with make_env(..., normalize_obs=True).")
-    norm.update_running_mean = not bool(frozen)
 
 
 @dataclass(frozen=True, eq=False)

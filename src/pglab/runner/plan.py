@@ -93,7 +93,7 @@ def run_id(spec: Any, seed: int) -> str:
 def expand(sweep: SweepSpec, out: str | Path, scale: float = 1.0) -> Plan:
     """Every (configuration, env, grid point) of ``sweep`` as a multi-seed `RunSpec` under
     ``out``. ``scale`` is recorded (the caller passes a sweep already `scaled`)."""
-    from pglab.training.offpolicy import RunSpec
+    from pglab.training.spec import RunSpec
 
     out = Path(out)
     groups = []

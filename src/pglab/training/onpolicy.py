@@ -20,11 +20,7 @@ from __future__ import annotations
 
 import collections
 import functools
-import json
 import math
-import time
-from dataclasses import dataclass
-from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -35,36 +31,20 @@ from gymnasium.wrappers import FlattenObservation
 
 from pglab.agents import ALGORITHMS
 from pglab.agents.onpolicy import ActionSpec
-from pglab.config import check_choice
 from pglab.data import ObsNormalizer, RewardScaler
 from pglab.envs import make_env, make_vec_env, policy_spec, true_next_obs
-from pglab.envs.vector import VECTORIZATION, one_hot_observations
-from pglab.io import atomic_write
+from pglab.envs.state import env_state, restore_env_state
+from pglab.envs.vector import one_hot_observations
 from pglab.progress import training_progress
 from pglab.runtime import pinned
-from pglab.training.checkpoint import CheckpointError, load_pytree, save_pytree
-from pglab.training.evaluation import evaluate
-from pglab.training.offpolicy import (RunProtocol, RunSpec, TrainingDiverged, index_lane,
-                                      key_codec, run_dirs, stack_lanes, tensorboard_writers,
-                                      train_pending)
-from pglab.training.callbacks import Stops, run_summary
-from pglab.training.rundir import (EVAL_COLUMNS, ONPOLICY_TRAIN_COLUMNS, CSVLog, read_json,
-                                   save_checkpoint, write_done)
+from pglab.training.checkpoint import CheckpointError
+from pglab.training.group import (Member, RunGroup, checkpoint_files, host_metrics, index_lane,
+                                  key_codec, load_checkpoints, require_tensorboard,
+                                  train_pending)
+from pglab.training.rundir import EVAL_COLUMNS, ONPOLICY_TRAIN_COLUMNS, CSVLog
+from pglab.training.spec import RunSpec, run_dirs
 
-__all__ = ["OnPolicyLoopConfig", "train", "programs"]
-
-
-@dataclass(frozen=True)
-class OnPolicyLoopConfig(RunProtocol):
-    """Settings of the on-policy loop (rollout sizes are the agent's: n_envs, n_steps); the
-    budget is rounded up to whole rollouts and evaluations happen at rollout boundaries."""
-
-    vectorization: str = "sync"
-    """sync (one process, exact resume) or async (a subprocess per sub-env)."""
-
-    def __post_init__(self):
-        super().__post_init__()
-        check_choice("vectorization", self.vectorization, VECTORIZATION)
+__all__ = ["train", "programs", "OnPolicyPrograms", "Lane", "OnPolicyGroup"]
 
 
 # ---------------------------------------------------------------------------------------
@@ -191,7 +171,6 @@ class Lane:
     # -- checkpoint state of the host side ------------------------------------------------
 
     def host_state(self) -> dict:
-        from pglab.envs.state import env_state
         envs = None
         if hasattr(self.vec, "envs"):
             envs = [env_state(e) for e in self.vec.envs]
@@ -205,7 +184,6 @@ class Lane:
                 "reward_scaler": self.reward_scaler.state_dict(), "env_states": envs}
 
     def load_host_state(self, d: dict, step: int) -> None:
-        from pglab.envs.state import restore_env_state
         self.episodes = int(d["episodes"])
         self.recent_returns.extend(d["recent_returns"])
         self.recent_lengths.extend(d["recent_lengths"])
@@ -229,7 +207,7 @@ class Lane:
         self.eval_env.close()
 
 
-def _buffers(n_lanes: int, cfg: Any, pspec) -> dict[str, np.ndarray]:
+def rollout_buffers(n_lanes: int, cfg: Any, pspec) -> dict[str, np.ndarray]:
     t, e, o = cfg.n_steps, cfg.n_envs, pspec.obs_dim
     action_shape = (n_lanes, t, e) if pspec.discrete else (n_lanes, t, e, pspec.act_dim)
     return {"obs": np.zeros((n_lanes, t, e, o), np.float32),
@@ -241,16 +219,6 @@ def _buffers(n_lanes: int, cfg: Any, pspec) -> dict[str, np.ndarray]:
             "episode_start": np.zeros((n_lanes, t, e), bool)}
 
 
-def _check_finite(metrics: dict, step: int, lanes: Sequence[Lane]) -> None:
-    for name, values in metrics.items():
-        for i, lane in enumerate(lanes):
-            if not np.isfinite(values[i]):
-                raise TrainingDiverged(
-                    f"{name} became {values[i]} at step {step} for seed {lane.seed} "
-                    f"({lane.run_dir}); the run stopped and its last checkpoint is kept. "
-                    f"Lower the learning rate or max_kl, check the env's reward scale, or "
-                    f"resume with other settings in a new --out")
-
 
 # ---------------------------------------------------------------------------------------
 # the loop
@@ -260,161 +228,121 @@ def train(spec: RunSpec, quiet: bool = False) -> list[dict]:
     """Train every seed of ``spec`` to ``spec.loop.steps``, resuming what exists on disk.
     Returns one summary per seed (the contents of its done.json)."""
     with pinned(spec.cpu):
-        return _train(spec, quiet)
+        if spec.tensorboard:
+            require_tensorboard()  # a missing extra fails before anything is written
+        probe = make_env(spec.env_id, spec.seeds[0],
+                         max_episode_steps=spec.loop.max_episode_steps)
+        one_hot = one_hot_observations(probe)
+        pspec = policy_spec(FlattenObservation(probe) if one_hot else probe, spec.algo.upper())
+        probe.close()
+        return train_pending([(spec, run_dirs(spec))], lambda members, start: OnPolicyGroup(
+            members, start, pspec, one_hot).train(quiet))[0]
 
 
-def _train(spec: RunSpec, quiet: bool) -> list[dict]:
-    dirs = run_dirs(spec)
-    if spec.tensorboard:
-        tensorboard_writers([])
-    probe = make_env(spec.env_id, spec.seeds[0], max_episode_steps=spec.loop.max_episode_steps)
-    one_hot = one_hot_observations(probe)
-    pspec = policy_spec(FlattenObservation(probe) if one_hot else probe, spec.algo.upper())
-    probe.close()
-    return train_pending([(spec, dirs)], lambda members, start: _train_group(
-        spec, [(seed, d) for _, seed, d in members], start, pspec, one_hot, quiet))[0]
+class OnPolicyGroup:
+    """Lanes resumed from the same rollout boundary, trained together: the agents' stacked
+    states and the rollout buffers of every lane."""
 
+    def __init__(self, members: list[Member], start: int, pspec, one_hot: bool):
+        spec = members[0][0]
+        self.spec, self.cfg, self.loop, self.start = spec, spec.agent, spec.loop, start
+        self.batch = self.cfg.batch_size   # env steps per rollout and seed
+        if start % self.batch:
+            raise CheckpointError(f"checkpoint step {start} is not a whole number of rollouts "
+                                  f"of {self.batch} steps; it was written with another n_steps "
+                                  f"or n_envs")
+        self.progs = programs(spec.algo, self.cfg, pspec.obs_dim,
+                              ActionSpec(pspec.discrete, pspec.act_dim))
+        self.lanes = [Lane(spec, seed, d, pspec, one_hot) for _, seed, d in members]
+        self.run = RunGroup(self.lanes, [spec.callbacks] * len(self.lanes), self.loop,
+                            spec.tensorboard, "Lower the learning rate or max_kl, check the "
+                            "env's reward scale")
+        self.states = self.progs.init_states([lane.seed for lane in self.lanes])
+        self.n_iterations = math.ceil(self.loop.steps / self.batch)
+        self.bufs = rollout_buffers(len(self.lanes), self.cfg, pspec)
+        self.lane_bufs = [{k: v[i] for k, v in self.bufs.items()}
+                          for i in range(len(self.lanes))]
+        if start > 0:
+            self.resume(start)
+        else:
+            self.run.truncate(0)
 
-def _train_group(spec: RunSpec, members: list[tuple[int, Path]], start: int, pspec,
-                 one_hot: bool, quiet: bool) -> list[dict]:
-    cfg, loop = spec.agent, spec.loop
-    action = ActionSpec(pspec.discrete, pspec.act_dim)
-    progs = programs(spec.algo, cfg, pspec.obs_dim, action)
-    lanes = [Lane(spec, seed, d, pspec, one_hot) for seed, d in members]
-    stops = Stops([spec.callbacks] * len(lanes), [(d, seed) for seed, d in members])
-    states = progs.init_states([lane.seed for lane in lanes])
-    elapsed0 = 0.0
-    batch = cfg.batch_size
-    if start % batch:
-        raise CheckpointError(f"checkpoint step {start} is not a whole number of rollouts of "
-                              f"{batch} steps; it was written with another n_steps or n_envs")
-    if start == 0:
-        # A run killed before its first checkpoint starts over: drop the rows it wrote.
-        for lane in lanes:
-            lane.eval_log.truncate_after(-1)
-            lane.train_log.truncate_after(-1)
-    if start > 0:
-        template = progs.typed(index_lane(states, 0))
-        loaded = []
-        for lane in lanes:
-            ckpt = lane.run_dir / "checkpoints" / f"step_{start:09d}"
-            state, _ = load_pytree(template, ckpt / "agent.npz")
+    def resume(self, start: int) -> None:
+        """Continue from every lane's checkpoint at ``start``."""
+        def restore(lane: Lane, ckpt: Path, host: dict) -> None:
             try:
-                host = json.loads((ckpt / "loop.json").read_text())
                 lane.load_host_state(host, start)
             except (OSError, ValueError, KeyError, TypeError) as e:
                 raise CheckpointError(f"{ckpt}: damaged checkpoint ({e})") from e
-            lane.eval_log.truncate_after(start)
-            lane.train_log.truncate_after(start)
-            loaded.append(progs.raw(state))
-            elapsed0 = float(host["wall_time"])
-        states = stack_lanes(loaded)
-    t_start = time.perf_counter()
 
-    def wall() -> float:
-        return elapsed0 + time.perf_counter() - t_start
+        self.states, hosts = load_checkpoints(self.progs, self.states, self.lanes, start,
+                                              restore)
+        self.run.truncate(start)
+        self.run.start_clock(start, float(hosts[-1]["wall_time"]))
 
-    writers = tensorboard_writers(lanes) if spec.tensorboard else [None] * len(lanes)
-    last_eval = ["–"]
+    # -- the algorithm box ------------------------------------------------------------------
 
-    def do_eval(step: int) -> None:
-        results = evaluate(progs.act, states, lanes, loop.eval_episodes, loop.eval_seed_offset)
-        for i, (lane, w, (mean, std, length)) in enumerate(zip(lanes, writers, results)):
-            if not stops.live(i, step):
-                continue
-            row = {"step": step, "return_mean": mean, "return_std": std,
-                   "episode_length_mean": length, "wall_time": wall()}
-            lane.eval_log.append(row)
-            stops.emit(i, "eval", step, row)
-            if w is not None:
-                w.add_scalar("eval/return_mean", mean, step)
-                w.add_scalar("eval/episode_length_mean", length, step)
-                w.flush()
-        last_eval[0] = f"{np.mean([r[0] for r in results]):.1f}"
-
-    def do_checkpoint(step: int, only: Sequence[int] | None = None) -> None:
-        for i, lane in enumerate(lanes):
-            if not stops.live(i, step) or (only is not None and i not in only):
-                continue
-            host = {**lane.host_state(), "step": step, "wall_time": wall()}
-            state_i = progs.typed(index_lane(states, i))
-            save_checkpoint(lane.run_dir, step, {
-                "agent.npz": lambda p, s=state_i: save_pytree(s, p, {"step": step}),
-                "loop.json": lambda p, h=host: atomic_write(p, json.dumps(h)),
-            }, loop.keep_checkpoints, (lane.eval_log, lane.train_log))
-
-    if start == 0:
-        do_eval(0)
-    n_iterations = math.ceil(loop.steps / batch)
-    total = n_iterations * batch
-    bufs = _buffers(len(lanes), cfg, pspec)
-    lane_bufs = [{k: v[i] for k, v in bufs.items()} for i in range(len(lanes))]
-    rate_mark = [start, time.perf_counter()]
-    desc = f"{spec.algo} {spec.env_id} seeds {','.join(str(lane.seed) for lane in lanes)}"
-    with training_progress(desc, total, start, quiet) as progress:
-        for it in range(start // batch, n_iterations):
-            keys = states["key"]
-            for t in range(cfg.n_steps):
-                # numpy straight into jit: jnp.asarray would be an eager op per step
-                # (~100 µs in jax 0.10, a third of a 1-env step).
-                obs = np.stack([lane.obs for lane in lanes])
-                keys, actions = progs.sample(states["policy"], keys, obs)
-                actions = np.asarray(actions)
-                for i, lane in enumerate(lanes):
-                    lane.step(actions[i], t, lane_bufs[i])
-            states = {**states, "key": keys}
-            rollout = {k: jnp.asarray(v) for k, v in bufs.items()}
-            fraction = 1.0 - it / n_iterations if cfg.on("lr_annealing") else 1.0
-            states, metrics = progs.update(states, rollout, jnp.float32(fraction))
-            step = (it + 1) * batch
-            host = {k: np.asarray(v, np.float64) for k, v in jax.device_get(metrics).items()}
-            _check_finite(host, step, lanes)
-            now = time.perf_counter()
-            rate = (step - rate_mark[0]) / max(now - rate_mark[1], 1e-9)
-            rate_mark[:] = [step, now]
+    def collect(self) -> None:
+        """One rollout of ``n_steps`` steps of every lane's sub-envs into the buffers."""
+        progs, lanes, lane_bufs = self.progs, self.lanes, self.lane_bufs
+        keys = self.states["key"]
+        for t in range(self.cfg.n_steps):
+            # numpy straight into jit: jnp.asarray would be an eager op per step
+            # (~100 µs in jax 0.10, a third of a 1-env step).
+            obs = np.stack([lane.obs for lane in lanes])
+            keys, actions = progs.sample(self.states["policy"], keys, obs)
+            actions = np.asarray(actions)
             for i, lane in enumerate(lanes):
-                row = {"step": step, "iteration": it + 1, "episodes": lane.episodes,
-                       "episode_return_mean": float(np.mean(lane.recent_returns))
-                       if lane.recent_returns else None,
-                       "episode_length_mean": float(np.mean(lane.recent_lengths))
-                       if lane.recent_lengths else None,
-                       "steps_per_second": rate, "wall_time": wall()}
-                row.update({k: float(v[i]) for k, v in host.items()
-                            if k in ONPOLICY_TRAIN_COLUMNS})
-                if not stops.live(i, step):
-                    continue
-                lane.train_log.append(row)
-                stops.emit(i, "log", step, row)
-                if writers[i] is not None:
-                    for k, v in row.items():
-                        if k != "step" and v is not None:
-                            writers[i].add_scalar(f"train/{k}", v, step)
-            prev = step - batch
-            final = it == n_iterations - 1
-            if final or step // loop.eval_every > prev // loop.eval_every:
-                do_eval(step)
-            checkpointed = final or \
-                step // loop.checkpoint_interval > prev // loop.checkpoint_interval
-            if checkpointed:
-                do_checkpoint(step)
-            newly = stops.newly_stopped()
-            if newly and not checkpointed:
-                do_checkpoint(step, newly)
-            for i in newly:
-                write_done(lanes[i].run_dir, run_summary(lanes[i], step, wall(),
-                                                         stopped_early=True, iterations=it + 1))
-            progress(step, eval=last_eval[0])
-            if stops.all_stopped():
-                break
-    summaries = []
-    for i, lane in enumerate(lanes):
-        if stops.stopped[i] is not None:
-            summary = read_json(lane.run_dir / "done.json")
-        else:
-            summary = run_summary(lane, total, wall(), iterations=n_iterations)
-            write_done(lane.run_dir, summary)
-        if writers[i] is not None:
-            writers[i].close()
-        lane.close()
-        summaries.append(summary)
-    return summaries
+                lane.step(actions[i], t, lane_bufs[i])
+        self.states = {**self.states, "key": keys}
+
+    def update(self, it: int) -> dict[str, np.ndarray]:
+        """One update of every agent on its lane's rollout; returns the metrics."""
+        rollout = {k: jnp.asarray(v) for k, v in self.bufs.items()}
+        fraction = 1.0 - it / self.n_iterations if self.cfg.on("lr_annealing") else 1.0
+        self.states, metrics = self.progs.update(self.states, rollout, jnp.float32(fraction))
+        return host_metrics(metrics)
+
+    def evaluate(self, step: int) -> None:
+        self.run.evaluate(step, self.progs.act, self.states)
+
+    def checkpoint(self, step: int, only: Sequence[int] | None = None) -> None:
+        def files(i: int) -> dict:
+            host = {**self.lanes[i].host_state(), "step": step, "wall_time": self.run.wall()}
+            return checkpoint_files(self.progs.typed(index_lane(self.states, i)), step, host)
+        self.run.checkpoint(step, files, only)
+
+    def train(self, quiet: bool) -> list[dict]:
+        """Rollout → update → log, evaluating and checkpointing at the first rollout boundary
+        past each multiple of their intervals; returns each lane's summary."""
+        loop, run, stops, batch = self.loop, self.run, self.run.stops, self.batch
+        if self.start == 0:
+            self.evaluate(0)
+        total = self.n_iterations * batch
+        seeds = ",".join(str(lane.seed) for lane in self.lanes)
+        desc = f"{self.spec.algo} {self.spec.env_id} seeds {seeds}"
+        with training_progress(desc, total, self.start, quiet) as progress:
+            for it in range(self.start // batch, self.n_iterations):
+                self.collect()
+                metrics = self.update(it)
+                step, prev = (it + 1) * batch, it * batch
+                run.log(step, metrics, iteration=it + 1)
+                final = it == self.n_iterations - 1
+                if final or step // loop.eval_every > prev // loop.eval_every:
+                    self.evaluate(step)
+                checkpointed = final or \
+                    step // loop.checkpoint_interval > prev // loop.checkpoint_interval
+                if checkpointed:
+                    self.checkpoint(step)
+                newly = stops.newly_stopped()
+                if newly:   # a callback stopped these lanes: checkpoint and finish them
+                    if not checkpointed:
+                        self.checkpoint(step, newly)
+                    run.finish_early(newly, step, iterations=it + 1)
+                progress(step, eval=run.last_eval)
+                if stops.all_stopped():
+                    break
+        summaries = run.finish(total, iterations=self.n_iterations)
+        for lane in self.lanes:
+            lane.close()
+        return summaries

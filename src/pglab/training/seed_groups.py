@@ -160,7 +160,7 @@ def train_seed_groups(spec: Any, groups: Sequence[SeedGroup], quiet: bool = Fals
     """
     from pglab.runner.plan import Task
     from pglab.runner.status import StatusDisplay, SweepStatus
-    from pglab.training.offpolicy import run_dirs
+    from pglab.training.spec import run_dirs
 
     specs = [group_spec(spec, g) for g in groups]
     tasks = [Task((s,), tuple(run_dirs(s)), s.loop.steps) for s in specs]

@@ -1,11 +1,17 @@
-"""Jitted calls on a thread of their own, so the host can step envs on another core meanwhile.
+"""Where the off-policy loop's jitted calls run: CPU placement and the update thread.
 
-The off-policy loop's update and MuJoCo's physics each fill a core's cache: run one after the
-other on one core, each starts cold (MuJoCo's step took ~100 µs in the loop against ~40 µs
-alone, and the update ~25% longer than back to back). With two CPUs, `update_calls` runs the
-jitted calls in order on one thread pinned to the update CPU while the caller, on the host
-CPU, steps the envs. XLA releases the GIL while it computes and `mujoco.mj_step` does too,
-so the two overlap; only the Python around them takes turns.
+`placed_updates` is the one interface the loop uses: it pins the loop for its duration
+(`pglab.runtime.training_cpus`) and yields `Updates`, which runs the loop's jitted calls,
+either in the caller or on a thread of their own.
+
+Why a thread: the off-policy loop's update and MuJoCo's physics each fill a core's cache:
+run one after the other on one core, each starts cold (MuJoCo's step took ~100 µs in the
+loop against ~40 µs alone, and the update ~25% longer than back to back). With two CPUs,
+the jitted calls run in order on one thread pinned to the update CPU while the caller, on
+the host CPU, steps the envs. XLA releases the GIL while it computes and `mujoco.mj_step`
+does too, so the two overlap; only the Python around them takes turns. A second CPU pays
+only for updates that can run beside the envs, those that leave the policy unchanged
+(`pglab.agents.Algorithm.critic_only_updates`): ``cpu="auto"`` takes one only then.
 
 Hand-written rather than `concurrent.futures`: a round trip through a `ThreadPoolExecutor`
 future costs tens of µs in locks and conditions, per env step; a `queue.SimpleQueue` per
@@ -20,9 +26,9 @@ import threading
 from contextlib import contextmanager
 from typing import Any, Callable, Iterator
 
-from pglab.runtime import TrainingCPUs, pin_this_thread
+from pglab.runtime import pin_this_thread, training_cpus
 
-__all__ = ["Pending", "update_calls"]
+__all__ = ["Updates", "placed_updates"]
 
 SWITCH_INTERVAL = 5e-5
 """The interpreter's GIL switch interval while a call thread runs (CPython's default is
@@ -98,22 +104,68 @@ class _CallThread:
         self._thread.join()
 
 
-@contextmanager
-def update_calls(cpus: TrainingCPUs) -> Iterator[Callable[..., Pending]]:
-    """``submit(fn, *args) -> Pending`` for the loop's jitted calls.
+class Updates:
+    """Runs the loop's jitted calls: `run` waits for a call's result; `begin` starts one
+    whose result `settle` returns, so that the caller can step envs meanwhile.
 
-    With a host CPU (`pglab.runtime.training_cpus`), calls run in submission order on one
-    thread pinned to the update CPU; without, each runs at once in the caller. The numbers
-    are the same either way: the same programs see the same inputs in the same order.
+    With an update thread, calls run on it in submission order; without, each runs at once
+    in the caller (`begin` too). The numbers are the same either way: the same programs see
+    the same inputs in the same order.
     """
-    if cpus.host is None:
-        yield lambda fn, *args: Pending.of(fn, args)
-        return
-    worker = _CallThread(cpus.update)
-    interval = sys.getswitchinterval()
-    sys.setswitchinterval(SWITCH_INTERVAL)
-    try:
-        yield worker.submit
-    finally:
-        sys.setswitchinterval(interval)
-        worker.close()
+
+    __slots__ = ("_thread", "_in_flight")
+
+    def __init__(self, thread: _CallThread | None) -> None:
+        self._thread = thread
+        self._in_flight: Pending | None = None
+
+    @property
+    def overlaps(self) -> bool:
+        """Whether a begun call runs beside the caller (on its own thread and CPU)."""
+        return self._thread is not None
+
+    def run(self, fn: Callable, *args: Any) -> Any:
+        """``fn(*args)``, waiting for its result (after any call in flight)."""
+        if self._thread is None:
+            return fn(*args)
+        return self._thread.submit(fn, *args).result()
+
+    def begin(self, fn: Callable, *args: Any) -> None:
+        """Start ``fn(*args)``; `settle` returns its result (or raises its error)."""
+        assert self._in_flight is None, "settle() the call in flight first"
+        self._in_flight = Pending.of(fn, args) if self._thread is None else \
+            self._thread.submit(fn, *args)
+
+    def settle(self) -> Any:
+        """The result of the begun call, waiting for it; None when none is in flight."""
+        pending = self._in_flight
+        if pending is None:
+            return None
+        self._in_flight = None
+        return pending.result()
+
+
+@contextmanager
+def placed_updates(cpu: int | str | tuple[int, int] | None,
+                   critic_only_updates: bool) -> Iterator[Updates]:
+    """Pin the loop for the block (`pglab.runtime.training_cpus`) and yield its `Updates`.
+
+    ``cpu="auto"`` takes a second CPU for the host (envs, replay, noise) only when the
+    agent has ``critic_only_updates`` to run beside it: otherwise no update runs beside the
+    envs and a second CPU would only add hand-offs. With a host CPU, the calls run on a
+    thread pinned to the update CPU, under a short GIL switch interval (`SWITCH_INTERVAL`).
+    """
+    if cpu == "auto" and not critic_only_updates:
+        cpu = "one"
+    with training_cpus(cpu) as cpus:
+        if cpus.host is None:
+            yield Updates(None)
+            return
+        worker = _CallThread(cpus.update)
+        interval = sys.getswitchinterval()
+        sys.setswitchinterval(SWITCH_INTERVAL)
+        try:
+            yield Updates(worker)
+        finally:
+            sys.setswitchinterval(interval)
+            worker.close()

@@ -1,0 +1,173 @@
+"""What a training run is: the protocol both loop families share, their loop configs, and
+the `RunSpec` that names one config on one env for one or more seeds.
+
+Nothing here trains: `pglab.training.offpolicy` and `pglab.training.onpolicy` take a
+`RunSpec`, and `pglab.training.group` holds what both loops do with its run directories.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+from pglab.agents import ALGORITHMS, agent_config
+from pglab.config import check_choice, check_int, config_to_dict
+from pglab.envs.vector import VECTORIZATION
+from pglab.training.rundir import versions
+
+__all__ = ["RunProtocol", "LoopConfig", "OnPolicyLoopConfig", "RunSpec", "default_loop_config",
+           "run_dirs", "TrainingDiverged"]
+
+
+@dataclass(frozen=True)
+class RunProtocol:
+    """What every training loop shares: the budget, the evaluation protocol (the TD3-ALD
+    paper's: every 10 000 steps over 10 episodes) and checkpointing."""
+
+    steps: int = 1_000_000
+    """Env steps per seed."""
+    eval_every: int = 10_000
+    """Env steps between evaluations (TD3-ALD paper: 10 000)."""
+    eval_episodes: int = 10
+    """Episodes per evaluation (TD3-ALD paper: 10)."""
+    eval_seed_offset: int = 100
+    """Evaluation episodes are seeded with seed + this (TD3's main.py uses 100)."""
+    checkpoint_every: int = 0
+    """Env steps between checkpoints; 0 means at every evaluation."""
+    keep_checkpoints: int = 2
+    """Newest checkpoints kept per run directory."""
+    max_episode_steps: int | None = None
+    """Override the env's time limit."""
+
+    def __post_init__(self):
+        check_int("steps", self.steps, 1)
+        check_int("eval_every", self.eval_every, 1)
+        check_int("eval_episodes", self.eval_episodes, 1)
+        check_int("eval_seed_offset", self.eval_seed_offset, 0)
+        check_int("checkpoint_every", self.checkpoint_every, 0)
+        check_int("keep_checkpoints", self.keep_checkpoints, 1)
+        if self.max_episode_steps is not None:
+            check_int("max_episode_steps", self.max_episode_steps, 1)
+
+    @property
+    def checkpoint_interval(self) -> int:
+        return self.checkpoint_every or self.eval_every
+
+
+@dataclass(frozen=True)
+class LoopConfig(RunProtocol):
+    """Settings of the off-policy loop. Defaults: the TD3-ALD paper's evaluation protocol and
+    the TD3 paper's loop (10 000 random warm-up steps as for HalfCheetah/Ant, 1e6 replay, one
+    update per env step)."""
+
+    learning_starts: int = 10_000
+    """No updates for this many steps (TD3: 10k; 1k on small tasks)."""
+    random_steps: int | None = None
+    """Uniformly random actions for this many steps, then the (noisy) policy; None means
+    learning_starts, TD3's coupling. 0: the policy acts from the first step, as in OpenAI
+    Baselines' DDPG (no random warm-up)."""
+    buffer_size: int = 1_000_000
+    """Replay capacity in transitions."""
+    train_freq: int = 1
+    """Env steps between update phases."""
+    gradient_steps: int = 1
+    """Updates per update phase."""
+    log_every: int = 1_000
+    """Env steps between train.csv rows."""
+    normalize_obs: bool = False
+    """Running observation normalisation (`pglab.data.ObsNormalizer`, unclipped: the
+    statistics and rounding of gymnasium's NormalizeObservation)."""
+
+    def __post_init__(self):
+        super().__post_init__()
+        check_int("learning_starts", self.learning_starts, 0)
+        if self.random_steps is not None:
+            check_int("random_steps", self.random_steps, 0)
+        check_int("buffer_size", self.buffer_size, 1)
+        check_int("train_freq", self.train_freq, 1)
+        check_int("gradient_steps", self.gradient_steps, 1)
+        check_int("log_every", self.log_every, 1)
+
+    @property
+    def random_action_steps(self) -> int:
+        return self.learning_starts if self.random_steps is None else self.random_steps
+
+
+@dataclass(frozen=True)
+class OnPolicyLoopConfig(RunProtocol):
+    """Settings of the on-policy loop (rollout sizes are the agent's: n_envs, n_steps); the
+    budget is rounded up to whole rollouts and evaluations happen at rollout boundaries."""
+
+    vectorization: str = "sync"
+    """sync (one process, exact resume) or async (a subprocess per sub-env)."""
+
+    def __post_init__(self):
+        super().__post_init__()
+        check_choice("vectorization", self.vectorization, VECTORIZATION)
+
+
+def default_loop_config(algo: str) -> RunProtocol:
+    """The loop config of ``algo``'s family, with its defaults."""
+    if ALGORITHMS[algo].family == "on-policy":
+        return OnPolicyLoopConfig()
+    return LoopConfig()
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One config on one env for one or more seeds."""
+
+    algo: str
+    env_id: str
+    seeds: tuple[int, ...]
+    out: Path
+    agent: Any = None
+    loop: Any = None
+    """`LoopConfig` (off-policy) or `OnPolicyLoopConfig`; None: the family's defaults."""
+    preset: str | None = None
+    seed_dirs: bool | None = None
+    """Put each seed in out/seed=S/; None means exactly when there are several seeds."""
+    tensorboard: bool = False
+    """Also write TensorBoard scalars to RUN/tensorboard/ (needs pip install 'pglab[tensorboard]')."""
+    cpu: int | str | tuple[int, int] | None = "auto"
+    """CPUs while training (see `pglab.runtime.training_cpus`): "auto" (the least busy CPU,
+    plus an idle second one for the envs when the agent has critic-only updates), "one",
+    "none"/None, a CPU index, or an (update, host) pair."""
+    callbacks: tuple = ()
+    """Callables told of each evaluation and log row (`pglab.training.callbacks`); True
+    from one stops that seed's run cleanly. Not part of the run's identity."""
+
+    def __post_init__(self):
+        if self.algo not in ALGORITHMS:
+            raise ValueError(f"unknown algorithm {self.algo!r}; choose one of "
+                             f"{', '.join(ALGORITHMS)}")
+        if not self.seeds:
+            raise ValueError("seeds must name at least one seed")
+        for s in self.seeds:
+            check_int("seed", s, 0, 2 ** 31 - 1)
+        if len(set(self.seeds)) != len(self.seeds):
+            raise ValueError(f"seeds must be distinct, got {list(self.seeds)}")
+        if self.agent is None:
+            object.__setattr__(self, "agent", agent_config(self.algo, self.preset))
+        if self.loop is None:
+            object.__setattr__(self, "loop", default_loop_config(self.algo))
+        object.__setattr__(self, "out", Path(self.out))
+
+    def config_json(self, seed: int) -> dict:
+        return {"algo": self.algo, "preset": self.preset, "env_id": self.env_id, "seed": seed,
+                "steps": self.loop.steps, "agent": config_to_dict(self.agent),
+                "loop": {k: v for k, v in config_to_dict(self.loop).items() if k != "steps"},
+                "agent_type": type(self.agent).__name__, "versions": versions(),
+                "created": datetime.now(timezone.utc).isoformat(timespec="seconds")}
+
+
+def run_dirs(spec: RunSpec) -> list[Path]:
+    """The run directory of each seed: ``out`` alone, or ``out/seed=S`` for several seeds."""
+    per_seed = len(spec.seeds) > 1 if spec.seed_dirs is None else spec.seed_dirs
+    return [spec.out / f"seed={s}" if per_seed else spec.out for s in spec.seeds]
+
+
+class TrainingDiverged(ValueError):
+    """A loss or Q-value became NaN or infinite."""
