@@ -153,8 +153,8 @@ def worker_pglab_groups(args) -> dict:
 
     from pglab.agents import agent_config
     from pglab.training import train
-    from pglab.training.offpolicy import LoopConfig, RunSpec
     from pglab.training.seed_groups import seed_groups
+    from pglab.training.spec import LoopConfig, RunSpec
 
     allowed = sorted(os.sched_getaffinity(0))
     if len(allowed) < 2:

@@ -2,9 +2,10 @@
 
 A random policy scores about −1200 to −1500 on Pendulum; −400 is well on the way to the
 solved ≈ −150. Settings: (64, 64) networks, 1000 warm-up steps, otherwise the algorithms'
-defaults. Measured here (seeds 0, 1): TD3 best evaluations −149 / −217 within 12.5k steps,
-TD3-ALD (β = 1e-4, no action noise) −170 / −218, SAC −169 at 10k (seed 0); seed 0 was
-already below −200 at 7.5k for all three, so the test runs seed 0 for 10k steps.
+defaults. Seeds 0 and 1 train together (one vmapped batch, as `pglab train --seeds 0 1`),
+and both must pass: no chosen seed. Measured here (2026-12-18), best evaluation within 10k
+steps, seeds 0 / 1: TD3 −153 / −254, TD3-ALD (β = 1e-4, no action noise) −145 / −246,
+SAC −169 / −211; every one was above −400 by step 7.5k and below −400 at step 2.5k.
 """
 
 import csv
@@ -33,6 +34,7 @@ def best_returns(out, seeds):
 def test_agent_learns_pendulum(tmp_path, algo):
     cfg = dataclasses.replace(agent_config(algo), actor_hidden=(64, 64),
                               critic_hidden=(64, 64))
-    train(RunSpec(algo, "Pendulum-v1", (0,), tmp_path, cfg, LOOP, seed_dirs=True), quiet=True)
-    best = best_returns(tmp_path, (0,))
-    assert best[0] > -400, best
+    train(RunSpec(algo, "Pendulum-v1", (0, 1), tmp_path, cfg, LOOP, seed_dirs=True),
+          quiet=True)
+    best = best_returns(tmp_path, (0, 1))
+    assert min(best) > -400, best
