@@ -1,4 +1,4 @@
-"""`pglab demo` end to end: every section's plot, table and report entry (about a minute)."""
+"""`pglab demo` end to end: every section's plot, table and report entry, within its budget."""
 
 import json
 
@@ -13,6 +13,9 @@ def test_demo_writes_every_section(tmp_path):
     report = (tmp_path / "report.md").read_text()
     timings = json.loads((tmp_path / "timings.json").read_text())
     assert len(timings) == len(SECTIONS)
+    # The budget of `make demo` (README: about four minutes on two cores); here the sections
+    # run on the one CPU this test worker is pinned to.
+    assert sum(timings.values()) < 300, timings
     for stem in timings:
         assert (tmp_path / f"{stem}.png").stat().st_size > 20_000, stem
         assert len((tmp_path / f"{stem}.csv").read_text().splitlines()) >= 3, stem

@@ -83,7 +83,9 @@ def train(algo: str, env: str, *, out: str | Path, steps: int | None = None,
         env: a gymnasium env id, e.g. ``"Hopper-v5"``.
         out: the run directory; with several seeds each goes to ``out/seed=S/``.
         steps: env steps per seed (default 1 000 000).
-        seeds: the seeds, trained together by one vmapped update (default ``[0]``).
+        seeds: the seeds, trained together by one vmapped update (default ``[0]``); with
+            ``cpu="auto"`` on several allowed CPUs, as per-core groups of such batches, one
+            process each (same run directories).
         preset: a TD3-ALD paper configuration (`list_presets()`).
         config: agent and loop settings — a dict (flat keys, ``agent.x``/``loop.x`` keys or
             ``agent:``/``loop:`` sub-mappings; `default_config` lists them) or the path of
@@ -93,7 +95,8 @@ def train(algo: str, env: str, *, out: str | Path, steps: int | None = None,
         callbacks: callables ``f(event) -> bool | None`` told of each evaluation and log
             row: ``event = {"kind": "eval" | "log", "step", "row", "run"}``; returning True
             stops that seed's run cleanly (checkpoint, and ``done.json`` with
-            ``stopped_early: true``, which a rerun leaves alone).
+            ``stopped_early: true``, which a rerun leaves alone). Callbacks keep the
+            training in this process (no per-core seed groups).
         quiet: no progress bar.
         tensorboard: also write TensorBoard scalars.
         cpu: CPU placement (``--cpu``: auto, one, none, N or N,M).
@@ -219,8 +222,9 @@ def load_policy(run_dir: str | Path, step: int | None = None) -> Policy:
     host = read_json(ckpt / "loop.json")
     if ALGORITHMS[spec.algo].family == "on-policy":
         return _onpolicy(spec, run_dir, step, ckpt, host)
-    from pglab.envs import continuous_spec, make_env
+    from pglab.data import ObsNormalizer
     from pglab.data.normalize import norm_from_json
+    from pglab.envs import continuous_spec, make_env
     from pglab.training.offpolicy import programs
 
     env = make_env(spec.env_id, max_episode_steps=spec.loop.max_episode_steps)
@@ -229,16 +233,15 @@ def load_policy(run_dir: str | Path, step: int | None = None) -> Policy:
     env.close()
     progs = programs(spec.algo, spec.agent, env_spec.obs_dim, env_spec.act_dim)
     states = _agent_state(progs, ckpt)
-    norm = norm_from_json(host["obs_normalization"]) if host.get("obs_normalization") \
-        else None
+    norm = None
+    if host.get("obs_normalization"):   # frozen, as the evaluation envs use it
+        norm = ObsNormalizer.wrapper_compatible(env_spec.obs_dim)
+        norm.set_moments(norm_from_json(host["obs_normalization"]))
     low = env_spec.act_low.astype(np.float64)
     half = (env_spec.act_high.astype(np.float64) - low) / 2
 
     def pre(obs: np.ndarray) -> np.ndarray:
-        if norm is not None:
-            # gymnasium's NormalizeObservation, frozen, as the evaluation envs use it.
-            obs = (obs - norm["mean"]) / np.sqrt(norm["var"] + 1e-8)
-        return obs.astype(np.float32)
+        return np.asarray(obs, np.float32) if norm is None else norm(obs)
 
     def act(obs: np.ndarray) -> np.ndarray:
         return np.asarray(progs.act(states, jnp.asarray(obs[None])))[0]

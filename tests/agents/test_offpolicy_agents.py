@@ -290,17 +290,25 @@ def test_bad_hyperparameters_name_the_field(field, value, needle):
         TD3Config(**{field: value})
 
 
-def test_a_second_cpu_is_taken_exactly_for_agents_with_critic_only_updates():
-    """`Algorithm.critic_only_updates` (decided from the config, before JAX starts) must agree with
-    what the built agent does: critic-only updates that leave the policy as it is."""
-    from pglab.agents import ALGORITHMS, agent_config
-    for name, entry in ALGORITHMS.items():
-        if entry.family != "off-policy":
-            continue
-        cfg = agent_config(name)
-        agent = entry.make(cfg, 3, 1)
-        has = agent.critic_step_keeps_policy and agent.policy_delay > 1
-        assert entry.critic_only_updates(cfg) == has, name
-    assert ALGORITHMS["td3"].critic_only_updates(agent_config("td3"))
-    assert not ALGORITHMS["ddpg"].critic_only_updates(agent_config("ddpg"))   # policy every update
-    assert not ALGORITHMS["sac"].critic_only_updates(agent_config("sac"))
+@pytest.mark.parametrize("name,changes", [
+    ("ddpg", {}), ("td3", {}), ("td3-ald", {}), ("td3-ald", {"exploration": "param"}),
+    ("sac", {})], ids=["ddpg", "td3", "td3-ald", "td3-ald-param", "sac"])
+def test_critic_only_updates_is_what_the_agent_does(name, changes):
+    """`Algorithm.critic_only_updates(cfg)` (read from the config, before JAX starts, to decide
+    whether a second CPU pays) must say whether a run of the built agent makes updates after
+    which the collection action is unchanged: observed here over one policy-delay cycle of
+    updates (``update_actor`` on every `policy_delay`-th), by the actions `explore` returns."""
+    from pglab.agents import ALGORITHMS
+    entry = ALGORITHMS[name]
+    cfg = dataclasses.replace(agent_config(name), **SMALL, **changes)
+    agent = entry.make(cfg, OBS, ACT)
+    state = agent.init(jax.random.key(0))
+    obs = jnp.asarray(np.random.default_rng(1).standard_normal(OBS), jnp.float32)
+    explore = jax.jit(agent.explore)
+    kept = []
+    for k in range(1, max(agent.policy_delay, 2) + 1):
+        before = np.asarray(explore(state, obs)[1])
+        state, _ = agent.update(state, batch(k), k % agent.policy_delay == 0)
+        kept.append(np.array_equal(before, np.asarray(explore(state, obs)[1])))
+    assert entry.critic_only_updates(cfg) == any(kept), kept
+    assert entry.critic_only_updates(cfg) == (name in ("td3", "td3-ald"))

@@ -56,16 +56,20 @@ def test_a_failing_batch_is_retried_point_by_point(tmp_path, monkeypatch):
     alone = []
 
     def batch(specs, quiet=False):
-        raise ValueError("critic_loss became nan")
+        if len(specs) > 1:
+            raise ValueError("critic_loss became nan")
+        # The retry trains each point alone, still in this process (never `train`, which
+        # may split its seeds into processes).
+        alone.append(specs[0])
+        if specs[0] is bad:
+            raise ValueError(f"{specs[0].out} diverged")
+        return [[]]
 
-    def one(spec, quiet=False):
-        alone.append(spec)
-        if spec is bad:
-            raise ValueError(f"{spec.out} diverged")
-        return []
+    def never(spec, quiet=False):
+        raise AssertionError("the retry must not go through pglab.training.train")
 
     monkeypatch.setattr(pglab.training, "train_batch", batch)
-    monkeypatch.setattr(pglab.training, "train", one)
+    monkeypatch.setattr(pglab.training, "train", never)
     status = SweepStatus([task])
     backends._run_local([task], status)
     assert alone == list(task.specs)

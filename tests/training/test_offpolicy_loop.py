@@ -219,6 +219,8 @@ def test_sigkill_then_rerun_equals_an_uninterrupted_run(tmp_path):
         if found and found[0] >= 500:
             break
         time.sleep(0.05)
+    # Killed mid-run, with a checkpoint to resume from (not after the deadline, not done).
+    assert found and found[0] >= 500 and proc.poll() is None, (found, proc.returncode)
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     assert not (tmp_path / "run" / "done.json").exists()

@@ -53,7 +53,7 @@ def _run_task(specs: Sequence[Any]) -> list[str]:
     from the checkpoints: only the points that fail alone are failures. A run that another
     process trains is skipped (the batch trains its other runs first).
     """
-    from pglab.training import train, train_batch
+    from pglab.training import train_batch
     from pglab.training.lock import RunLocked
 
     try:
@@ -66,8 +66,8 @@ def _run_task(specs: Sequence[Any]) -> list[str]:
             return [str(e)]
     errors = []
     for spec in specs:
-        try:
-            train(spec, quiet=True)
+        try:   # in this process, as the batch was (`pglab.training.train` may split seeds)
+            train_batch([spec], quiet=True)
         except RunLocked as e:
             errors.append(f"skipped: {e}")
         except ValueError as e:

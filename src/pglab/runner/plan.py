@@ -42,7 +42,7 @@ class Group:
     grid: dict
     grid_name: str
     spec: Any
-    """A `pglab.training.offpolicy.RunSpec` with every seed, seed directories on."""
+    """A `pglab.training.spec.RunSpec` with every seed, seed directories on."""
     ids: tuple[str, ...]
     """The stable id of each seed's run, in seed order."""
 

@@ -242,9 +242,9 @@ def serve_group(payload: tuple[bytes, bytes]) -> None:
         if hasattr(os, "sched_setaffinity"):
             os.sched_setaffinity(0, {spec.cpu})   # before JAX sizes its threads
         configure_cpu()   # a fresh process: the settings of the `pglab` command
-        from pglab.training import train
+        from pglab.training.loops import train_here
 
-        reply: tuple = ("ok", train(spec, quiet=True))
+        reply: tuple = ("ok", train_here(spec, quiet=True))
     except KeyboardInterrupt:
         raise SystemExit(130) from None
     except Exception as e:  # noqa: BLE001 - every failure goes back to the parent
