@@ -87,6 +87,21 @@ def test_cli_and_api_write_the_same_run_directories(tmp_path):
     with pytest.raises(ValueError, match="several seeds"):
         pglab.load_policy(tmp_path / "api")
 
+    # Loading makes no env: the run's spaces.json holds what the policy needs.
+    import gymnasium
+
+    def no_env(*args, **kwargs):
+        raise AssertionError("load_policy made an env")
+
+    with pytest.MonkeyPatch.context() as m:
+        m.setattr(gymnasium, "make", no_env)
+        np.testing.assert_array_equal(pglab.load_policy(runs[1].dir)(obs), batch)
+    # A run from before spaces.json existed: the env is made once to read the same facts.
+    spaces = json.loads((runs[1].dir / "spaces.json").read_text())
+    assert spaces["obs_dim"] == 3 and spaces["act_low"] == [-2.0] and not spaces["discrete"]
+    (runs[1].dir / "spaces.json").unlink()
+    np.testing.assert_array_equal(pglab.load_policy(runs[1].dir)(obs), batch)
+
 
 def test_on_policy_discrete_policy_matches_the_loop_evaluation(tmp_path):
     runs = pglab.train("ppo", "CartPole-v1", out=tmp_path / "ppo", steps=128, eval_every=128,
@@ -98,6 +113,8 @@ def test_on_policy_discrete_policy_matches_the_loop_evaluation(tmp_path):
     assert stats["mean"] == pytest.approx(runs[0].evaluations[-1]["return_mean"])
     a = policy(np.zeros(4))
     assert policy.discrete and a.dtype.kind == "i" and int(a) in (0, 1)
+    spaces = json.loads((runs[0].dir / "spaces.json").read_text())
+    assert spaces["discrete"] and spaces["act_dim"] == 2 and spaces["act_low"] is None
 
 
 def test_discovery_and_config_errors(tmp_path):

@@ -224,21 +224,18 @@ def load_policy(run_dir: str | Path, step: int | None = None) -> Policy:
         return _onpolicy(spec, run_dir, step, ckpt, host)
     from pglab.data import ObsNormalizer
     from pglab.data.normalize import norm_from_json
-    from pglab.envs import continuous_spec, make_env
     from pglab.training.offpolicy import programs
 
-    env = make_env(spec.env_id, max_episode_steps=spec.loop.max_episode_steps)
-    env_spec = continuous_spec(env, spec.algo.upper())
-    dtype = env.action_space.dtype
-    env.close()
-    progs = programs(spec.algo, spec.agent, env_spec.obs_dim, env_spec.act_dim)
+    spaces = _spaces(run_dir, spec)
+    dtype = np.dtype(spaces["action_dtype"])
+    progs = programs(spec.algo, spec.agent, spaces["obs_dim"], spaces["act_dim"])
     states = _agent_state(progs, ckpt)
     norm = None
     if host.get("obs_normalization"):   # frozen, as the evaluation envs use it
-        norm = ObsNormalizer.wrapper_compatible(env_spec.obs_dim)
+        norm = ObsNormalizer.wrapper_compatible(spaces["obs_dim"])
         norm.set_moments(norm_from_json(host["obs_normalization"]))
-    low = env_spec.act_low.astype(np.float64)
-    half = (env_spec.act_high.astype(np.float64) - low) / 2
+    low = np.asarray(spaces["act_low"], np.float64)
+    half = (np.asarray(spaces["act_high"], np.float64) - low) / 2
 
     def pre(obs: np.ndarray) -> np.ndarray:
         return np.asarray(obs, np.float32) if norm is None else norm(obs)
@@ -254,26 +251,20 @@ def load_policy(run_dir: str | Path, step: int | None = None) -> Policy:
 
 def _onpolicy(spec: Any, run_dir: Path, step: int, ckpt: Path, host: dict) -> Policy:
     import jax.numpy as jnp
-    from gymnasium.wrappers import FlattenObservation
 
     from pglab.agents.onpolicy import ActionSpec
     from pglab.data import ObsNormalizer
-    from pglab.envs import make_env, policy_spec
-    from pglab.envs.vector import one_hot_observations
     from pglab.training.onpolicy import programs
 
-    env = make_env(spec.env_id, max_episode_steps=spec.loop.max_episode_steps)
-    one_hot = None
-    if one_hot_observations(env):
-        one_hot = (int(env.observation_space.n), int(env.observation_space.start))
-        env = FlattenObservation(env)
-    pspec = policy_spec(env, spec.algo.upper())
-    dtype = env.action_space.dtype
-    env.close()
-    progs = programs(spec.algo, spec.agent, pspec.obs_dim,
-                     ActionSpec(pspec.discrete, pspec.act_dim))
+    spaces = _spaces(run_dir, spec)
+    discrete, dtype = spaces["discrete"], np.dtype(spaces["action_dtype"])
+    one_hot = None if spaces["one_hot"] is None else tuple(spaces["one_hot"])
+    if not discrete:
+        low, high = (np.asarray(spaces[k], np.float32) for k in ("act_low", "act_high"))
+    progs = programs(spec.algo, spec.agent, spaces["obs_dim"],
+                     ActionSpec(discrete, spaces["act_dim"]))
     states = _agent_state(progs, ckpt)
-    norm = ObsNormalizer(pspec.obs_dim, spec.agent.obs_clip,
+    norm = ObsNormalizer(spaces["obs_dim"], spec.agent.obs_clip,
                          spec.agent.on("obs_normalization"))
     norm.load_state_dict(host["obs_norm"])
 
@@ -284,12 +275,36 @@ def _onpolicy(spec: Any, run_dir: Path, step: int, ckpt: Path, host: dict) -> Po
         return np.asarray(progs.act(states, jnp.asarray(obs[None])))[0]
 
     def post(a: np.ndarray) -> np.ndarray:
-        if pspec.discrete:
+        if discrete:
             return a.astype(np.int64)
-        return np.clip(a, pspec.act_low, pspec.act_high).astype(dtype)
+        return np.clip(a, low, high).astype(dtype)
 
-    return Policy(run_dir, step, spec.algo, spec.env_id, pspec.discrete, act, pre, post,
-                  one_hot)
+    return Policy(run_dir, step, spec.algo, spec.env_id, discrete, act, pre, post, one_hot)
+
+
+def _spaces(run_dir: Path, spec: Any) -> dict:
+    """The run's ``spaces.json``; a run started before pglab wrote it has its env made once
+    to read the same facts."""
+    from pglab.training.group import SPACES_NAME, spaces_record
+    from pglab.training.rundir import read_json
+
+    if (run_dir / SPACES_NAME).exists():
+        return read_json(run_dir / SPACES_NAME)
+    from gymnasium.wrappers import FlattenObservation
+
+    from pglab.envs import make_env, policy_spec
+    from pglab.envs.vector import one_hot_observations
+
+    env = make_env(spec.env_id, max_episode_steps=spec.loop.max_episode_steps)
+    one_hot = None
+    if one_hot_observations(env):
+        one_hot = (int(env.observation_space.n), int(env.observation_space.start))
+        env = FlattenObservation(env)
+    p = policy_spec(env, spec.algo.upper())
+    dtype = env.action_space.dtype
+    env.close()
+    return spaces_record(p.obs_dim, p.act_dim, p.discrete, p.act_low, p.act_high, dtype,
+                         one_hot)
 
 
 def evaluate(policy: Policy | Callable[[np.ndarray], Any], env: str | Any, episodes: int = 10,

@@ -188,6 +188,35 @@ def require_tensorboard() -> Any:
     return SummaryWriter
 
 
+SPACES_NAME = "spaces.json"
+"""What a loaded policy needs of the env, written when a run starts (`pglab.load_policy`
+reads it instead of making the env)."""
+
+
+def spaces_record(obs_dim: int, act_dim: int, discrete: bool, act_low: Any, act_high: Any,
+                  action_dtype: Any, one_hot: tuple[int, int] | None = None) -> dict:
+    """The contents of ``spaces.json``: flat observation size, action size and kind, the
+    action box (None for Discrete), the env's action dtype, and the (n, start) of a Discrete
+    observation space fed one-hot (None otherwise)."""
+    box = lambda b: None if b is None else np.asarray(b, np.float64).tolist()
+    return {"obs_dim": int(obs_dim), "act_dim": int(act_dim), "discrete": bool(discrete),
+            "act_low": box(act_low), "act_high": box(act_high),
+            "action_dtype": str(np.dtype(action_dtype)),
+            "one_hot": None if one_hot is None else [int(one_hot[0]), int(one_hot[1])]}
+
+
+def write_spaces(run_dir: Path, record: dict) -> None:
+    """Write ``spaces.json`` unless it already holds ``record`` (a resume rewrites nothing)."""
+    path = Path(run_dir) / SPACES_NAME
+    text = json.dumps(record, sort_keys=True)
+    try:
+        if path.read_text() == text:
+            return
+    except OSError:
+        pass
+    atomic_write(path, text)
+
+
 class RunGroup:
     """The run directories of one group of lanes, and what the loop writes to them.
 
@@ -197,8 +226,11 @@ class RunGroup:
     """
 
     def __init__(self, lanes: Sequence[Lane], callbacks: Sequence[Sequence[Callable]],
-                 protocol: RunProtocol, tensorboard: bool, divergence_advice: str):
+                 protocol: RunProtocol, tensorboard: bool, divergence_advice: str,
+                 spaces: dict):
         self.lanes = list(lanes)
+        for lane in self.lanes:
+            write_spaces(lane.run_dir, spaces)
         self.protocol = protocol
         self.stops = Stops(callbacks, [(lane.run_dir, lane.seed) for lane in self.lanes])
         self.advice = divergence_advice

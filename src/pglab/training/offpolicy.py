@@ -38,7 +38,7 @@ from pglab.progress import training_progress
 from pglab.training.checkpoint import CheckpointError
 from pglab.training.group import (Member, RunGroup, checkpoint_files, host_metrics, index_lane,
                                   key_codec, load_checkpoints, require_tensorboard,
-                                  stack_lanes, train_pending)
+                                  spaces_record, stack_lanes, train_pending)
 from pglab.training.rundir import EVAL_COLUMNS, TRAIN_COLUMNS, CSVLog
 from pglab.training.spec import RunSpec, run_dirs
 from pglab.training.update_thread import Updates, placed_updates
@@ -327,9 +327,11 @@ class OffPolicyGroup:
         self.agent = self.progs.agent
         self.updates = updates
         self.lanes = [Lane(s, seed, d, self.agent) for s, seed, d in members]
+        spaces = spaces_record(env_spec.obs_dim, env_spec.act_dim, False, env_spec.act_low,
+                               env_spec.act_high, self.lanes[0].env.action_space.dtype)
         self.run = RunGroup(self.lanes, [s.callbacks for s, _, _ in members], self.loop,
                             spec.tensorboard, "Lower the learning rates, check the env's "
-                            "reward scale")
+                            "reward scale", spaces)
         self.states = self.progs.init_states([lane.seed for lane in self.lanes],
                                              [s.agent for s, _, _ in members])
         self.update_count = 0

@@ -40,7 +40,7 @@ from pglab.runtime import pinned
 from pglab.training.checkpoint import CheckpointError
 from pglab.training.group import (Member, RunGroup, checkpoint_files, host_metrics, index_lane,
                                   key_codec, load_checkpoints, require_tensorboard,
-                                  train_pending)
+                                  spaces_record, train_pending)
 from pglab.training.rundir import EVAL_COLUMNS, ONPOLICY_TRAIN_COLUMNS, CSVLog
 from pglab.training.spec import RunSpec, run_dirs
 
@@ -232,7 +232,9 @@ def train(spec: RunSpec, quiet: bool = False) -> list[dict]:
             require_tensorboard()  # a missing extra fails before anything is written
         probe = make_env(spec.env_id, spec.seeds[0],
                          max_episode_steps=spec.loop.max_episode_steps)
-        one_hot = one_hot_observations(probe)
+        one_hot = None   # (n, start) of a Discrete observation space, fed one-hot
+        if one_hot_observations(probe):
+            one_hot = (int(probe.observation_space.n), int(probe.observation_space.start))
         pspec = policy_spec(FlattenObservation(probe) if one_hot else probe, spec.algo.upper())
         probe.close()
         return train_pending([(spec, run_dirs(spec))], lambda members, start: OnPolicyGroup(
@@ -243,7 +245,8 @@ class OnPolicyGroup:
     """Lanes resumed from the same rollout boundary, trained together: the agents' stacked
     states and the rollout buffers of every lane."""
 
-    def __init__(self, members: list[Member], start: int, pspec, one_hot: bool):
+    def __init__(self, members: list[Member], start: int, pspec,
+                 one_hot: tuple[int, int] | None):
         spec = members[0][0]
         self.spec, self.cfg, self.loop, self.start = spec, spec.agent, spec.loop, start
         self.batch = self.cfg.batch_size   # env steps per rollout and seed
@@ -253,10 +256,12 @@ class OnPolicyGroup:
                                   f"or n_envs")
         self.progs = programs(spec.algo, self.cfg, pspec.obs_dim,
                               ActionSpec(pspec.discrete, pspec.act_dim))
-        self.lanes = [Lane(spec, seed, d, pspec, one_hot) for _, seed, d in members]
+        self.lanes = [Lane(spec, seed, d, pspec, one_hot is not None) for _, seed, d in members]
+        spaces = spaces_record(pspec.obs_dim, pspec.act_dim, pspec.discrete, pspec.act_low,
+                               pspec.act_high, self.lanes[0].act_dtype, one_hot)
         self.run = RunGroup(self.lanes, [spec.callbacks] * len(self.lanes), self.loop,
                             spec.tensorboard, "Lower the learning rate or max_kl, check the "
-                            "env's reward scale")
+                            "env's reward scale", spaces)
         self.states = self.progs.init_states([lane.seed for lane in self.lanes])
         self.n_iterations = math.ceil(self.loop.steps / self.batch)
         self.bufs = rollout_buffers(len(self.lanes), self.cfg, pspec)
