@@ -50,6 +50,23 @@ def test_the_lock_of_another_process_is_refused_and_a_dead_one_s_taken_over(tmp_
         assert (run / "lock").read_text().split()[0] == str(os.getpid())
 
 
+def test_a_finished_run_loses_a_dead_trainer_s_name_but_not_a_live_one(tmp_path):
+    """A trainer killed after a run's done.json but before it released the run's lock (it
+    holds every claimed run until all are trained) leaves the finished run's lock file
+    naming a dead pid: the next claim blanks it without taking the run; a live holder's
+    name stays."""
+    run = tmp_path / "run"
+    with claim_run_dir(run, CONFIG):
+        (run / "done.json").write_text(json.dumps({"step": 400}))
+    (run / "lock").write_text("12345 elsewhere\n")
+    with claim_run_dir(run, CONFIG) as status:
+        assert status == "done" and (run / "lock").read_text() == ""
+    with RunLock(run):   # another trainer, alive (its own descriptor of the lock)
+        with claim_run_dir(run, CONFIG) as status:
+            assert status == "done"
+            assert (run / "lock").read_text().split()[0] == str(os.getpid())
+
+
 def test_a_claim_killed_before_config_json_landed_is_claimable(tmp_path):
     run = tmp_path / "run"
     run.mkdir()

@@ -16,7 +16,7 @@ import os
 import socket
 from pathlib import Path
 
-__all__ = ["RunLock", "RunLocked", "LOCK_NAME"]
+__all__ = ["RunLock", "RunLocked", "LOCK_NAME", "clear_stale_holder"]
 
 LOCK_NAME = "lock"
 
@@ -77,6 +77,31 @@ class RunLock:
 
     def __exit__(self, *exc) -> None:
         self.release()
+
+
+def clear_stale_holder(run_dir: str | os.PathLike) -> None:
+    """Blank the name a killed trainer left in a run's lock file, if nothing holds the lock.
+
+    A trainer keeps the locks of every run it claimed until all of them are trained, so one
+    killed after a run's done.json but before that release leaves the finished run's file
+    naming a dead pid (the kernel released the lock itself). A live holder keeps its name.
+    """
+    path = Path(run_dir) / LOCK_NAME
+    if fcntl is None:
+        return
+    try:
+        if path.stat().st_size == 0:
+            return
+        fd = os.open(path, os.O_RDWR | getattr(os, "O_CLOEXEC", 0))
+    except OSError:
+        return
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        os.ftruncate(fd, 0)
+    except OSError:
+        pass   # held by a live trainer (or unwritable): its name stays
+    finally:
+        os.close(fd)   # releases the flock if it was taken
 
 
 def _read_holder(fd: int) -> str:

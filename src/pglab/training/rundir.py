@@ -32,7 +32,7 @@ from typing import Any, Callable, Iterable, Iterator
 from pglab import faults
 from pglab.io import atomic_write, fsync_dir, is_temporary
 from pglab.training.checkpoint import prune_checkpoints, write_checkpoint
-from pglab.training.lock import LOCK_NAME, RunLock
+from pglab.training.lock import LOCK_NAME, RunLock, clear_stale_holder
 
 __all__ = ["EVAL_COLUMNS", "TRAIN_COLUMNS", "ONPOLICY_TRAIN_COLUMNS", "CSVLog", "versions",
            "prepare_run_dir", "claim_run_dir", "save_checkpoint", "read_json", "write_done",
@@ -217,7 +217,8 @@ def prepare_run_dir(run_dir: str | os.PathLike, config: dict) -> str:
 def claim_run_dir(run_dir: str | os.PathLike, config: dict) -> Iterator[str]:
     """`prepare_run_dir` under the run's lock, held until the block ends; yields the status.
 
-    A finished run is reported "done" without taking the lock (nothing of it is touched),
+    A finished run is reported "done" without taking the lock (nothing of it is touched but
+    a dead trainer's name in its lock file, `clear_stale_holder`),
     a refused one is refused before anything is created, and a run another process trains
     raises `pglab.training.lock.RunLocked` naming its pid. Temporary files left by a
     killed writer are removed once the lock is held.
@@ -227,6 +228,7 @@ def claim_run_dir(run_dir: str | os.PathLike, config: dict) -> Iterator[str]:
     if refusal:
         raise ValueError(refusal)
     if (run_dir / "config.json").exists() and _finished(run_dir, config):
+        clear_stale_holder(run_dir)
         yield "done"
         return
     with RunLock(run_dir) as lock:
