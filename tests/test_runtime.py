@@ -5,7 +5,7 @@ import threading
 
 import pytest
 
-from pglab.runtime import (TrainingCPUs, choose_cpus, parse_cpu, pin_to_one_cpu, pinned,
+from pglab.runtime import (TrainingCPUs, parse_cpu, pin_to_one_cpu, pinned,
                             training_cpus)
 
 linux = pytest.mark.skipif(not hasattr(os, "sched_setaffinity"), reason="Linux affinity API")
@@ -53,16 +53,6 @@ def test_parse_cpu_accepts_one_and_pairs_of_allowed_cpus(monkeypatch):
             parse_cpu(bad)
 
 
-def test_auto_takes_a_second_cpu_only_when_it_is_idle():
-    assert choose_cpus([0, 1], {0: 0.0, 1: 0.1}) == (0, 1)
-    assert choose_cpus([0, 1], {0: 0.3, 1: 0.0}) == (1, 0)
-    assert choose_cpus([0, 1], {0: 0.0, 1: 0.9}) == (0, None)   # busy: one CPU only
-    assert choose_cpus([0, 1, 2], {0: 0.8, 1: 0.0, 2: 0.2}) == (1, 2)
-    assert choose_cpus([3], {3: 0.0}) == (3, None)
-    update, host = choose_cpus([0, 1], {})                      # /proc/stat unreadable
-    assert update in (0, 1) and host is None
-
-
 def _thread_masks() -> dict[str, set]:
     masks = {}
     for tid in os.listdir("/proc/self/task"):
@@ -89,7 +79,8 @@ def test_a_cpu_pair_puts_xla_on_one_cpu_and_the_caller_on_the_other():
         for name in pool:
             assert masks[name] == {update}, name
     assert os.sched_getaffinity(0) == before
-    with training_cpus("one") as used:
-        assert used.host is None and os.sched_getaffinity(0) == {used.update}
+    for one in ("one", "auto"):   # auto takes no second CPU even where one is free
+        with training_cpus(one) as used:
+            assert used.host is None and os.sched_getaffinity(0) == {used.update}
     with training_cpus("none") as used:
         assert used == TrainingCPUs(None) and os.sched_getaffinity(0) == before

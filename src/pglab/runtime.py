@@ -28,7 +28,7 @@ from typing import Iterator
 
 __all__ = ["configure_cpu", "cpu_configured", "jax_started", "warn_if_cpu_unconfigured",
            "pin_to_one_cpu",
-           "parse_cpu", "pinned", "training_cpus", "TrainingCPUs", "choose_cpus",
+           "parse_cpu", "pinned", "training_cpus", "TrainingCPUs",
            "pin_this_thread"]
 
 EIGEN_FLAG = "--xla_cpu_multi_thread_eigen"
@@ -109,11 +109,6 @@ def warn_if_cpu_unconfigured() -> None:
                   f"PGLAB_XLA_DEFAULTS=0 to keep JAX's defaults", RuntimeWarning, stacklevel=3)
 
 CPU_CHOICES = "'auto', 'one', 'none', a CPU index N or a pair N,M"
-
-IDLE_ENOUGH = 0.5
-"""`training_cpus("auto")` takes a second CPU for the host only if it was busy at most this
-fraction of the probe interval: sharing a core with other work costs more than it saves."""
-
 
 def parse_cpu(value: str) -> int | None | str | tuple[int, int]:
     """``auto`` | ``one`` | ``none`` | a CPU index | ``N,M`` (updates on N, envs on M), as
@@ -225,10 +220,10 @@ class TrainingCPUs:
 def training_cpus(cpu: int | str | tuple[int, int] | None = "auto") -> Iterator[TrainingCPUs]:
     """Pin a training loop for the duration of a block; the previous affinity comes back.
 
-    ``auto``: the least busy allowed CPU for the updates and, when another allowed CPU is
-    idle enough (`IDLE_ENOUGH`), that one for the host; ``one``: the least busy CPU for
-    everything; N: CPU N for everything; (N, M): updates on N, host on M; ``none``/None: no
-    pinning, one thread.
+    ``auto`` or ``one``: the least busy allowed CPU for everything; N: CPU N for
+    everything; (N, M): updates on N, host on M; ``none``/None: no pinning, one thread.
+    ``auto`` takes no second CPU: overlapping updates and envs on two CPUs ran TD3 at
+    ~0.5-0.65x one pinned CPU on this project's machine (benchmarks/RESULTS.md).
 
     With a host CPU, every thread (XLA's pool included: it is created here if JAX has not
     made its CPU client yet, so it is sized for one core) is pinned to the update CPU, then
@@ -242,8 +237,6 @@ def training_cpus(cpu: int | str | tuple[int, int] | None = "auto") -> Iterator[
     try:
         if isinstance(cpu, tuple):
             update, host = cpu
-        elif cpu == "auto" and len(before) > 1:
-            update, host = choose_cpus(sorted(before), _busy_fractions(sorted(before)))
         else:
             update, host = pin_to_one_cpu("one" if cpu == "auto" else cpu), None
         if host is not None:
@@ -254,17 +247,6 @@ def training_cpus(cpu: int | str | tuple[int, int] | None = "auto") -> Iterator[
         yield TrainingCPUs(update, host)
     finally:
         _set_all_threads(before)
-
-
-def choose_cpus(allowed: list[int], busy: dict[int, float]) -> tuple[int, int | None]:
-    """``auto``'s choice: the least busy CPU for the updates, and the least busy of the rest
-    for the host if it is idle enough (busy: fractions from /proc/stat; {} if unknown)."""
-    update = _least_busy(allowed, busy)
-    rest = [c for c in allowed if c != update]
-    if not rest or not busy:
-        return update, None
-    second = min(rest, key=lambda c: busy.get(c, 1.0))
-    return update, (second if busy.get(second, 1.0) <= IDLE_ENOUGH else None)
 
 
 def pin_this_thread(cpu: int | None) -> None:

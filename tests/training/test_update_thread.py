@@ -1,5 +1,6 @@
 """The off-policy loop's placement of its jitted calls: order, results and errors come back
-as inline, and a second CPU (an update thread) only for agents with critic-only updates."""
+as inline, and a second CPU (an update thread) only for an explicit CPU pair and agents with
+critic-only updates."""
 
 import os
 import threading
@@ -48,9 +49,13 @@ def test_calls_run_in_order_and_errors_reach_the_caller(cpu):
 
 
 @needs_affinity
-def test_auto_takes_no_second_cpu_without_critic_only_updates():
+@pytest.mark.parametrize("cpu", ["auto", (CPU, CPU)], ids=["auto", "pair"])
+def test_no_update_thread_for_auto_or_without_critic_only_updates(cpu):
     before = os.sched_getaffinity(0)
-    with placed_updates("auto", critic_only_updates=False) as updates:
-        assert not updates.overlaps
-        assert len(os.sched_getaffinity(0)) == 1   # pinned to one CPU
-    assert os.sched_getaffinity(0) == before
+    for critic_only in (True, False):
+        if isinstance(cpu, tuple) and critic_only:
+            continue   # the pair with critic-only updates is the thread case above
+        with placed_updates(cpu, critic_only_updates=critic_only) as updates:
+            assert not updates.overlaps
+            assert len(os.sched_getaffinity(0)) == 1   # pinned to one CPU
+        assert os.sched_getaffinity(0) == before

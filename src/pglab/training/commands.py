@@ -50,7 +50,7 @@ class Train:
     tensorboard: bool = False
     """Also write TensorBoard scalars to RUN/tensorboard/ (pip install 'pglab[tensorboard]')."""
     cpu: str = "auto"
-    """CPUs for training: auto (several --seeds and several allowed CPUs: one process per CPU, each training a contiguous group of the seeds pinned to its CPU; else the least busy CPU, plus an idle second one that steps the envs while TD3's critic-only updates run), one (one process on the least busy CPU only; use it when several trainings share the machine), none (unpinned; ~40% slower here), a CPU index N, or N,M (updates on N, envs on M). auto's groups give each seed the numbers of one process up to the rounding of batched kernels."""
+    """CPUs for training: auto (several --seeds and several allowed CPUs: one process per CPU, each training a contiguous group of the seeds pinned to its CPU; else the least busy CPU), one (one process on the least busy CPU only; use it when several trainings share the machine), none (unpinned; ~40% slower here), a CPU index N, or N,M (TD3/TD3-ALD: envs on M while critic-only updates run on N; slower than one CPU on the machine pglab was measured on, see benchmarks/RESULTS.md). auto's groups give each seed the numbers of one process up to the rounding of batched kernels."""
 
 
 def run_spec_of(cfg: Train) -> Any:

@@ -1,7 +1,6 @@
 """The seeds of one run spec trained as per-core groups, one process per group.
 
-One process trains its seeds as one vmapped batch on one core (TD3 also borrows a second
-core to step the envs while its critic-only updates run). With k allowed cores and n ≥ 2
+One process trains its seeds as one vmapped batch on one core. With k allowed cores and n ≥ 2
 seeds, `pglab.training.train` instead splits the seeds into k = min(cores, n) contiguous
 groups of near-equal size (`plan_seed_groups`) and trains each in its own process pinned to
 its own core, as the sweep's ``process`` backend does with its runs. Every group writes the
@@ -89,10 +88,10 @@ def seed_groups(spec: Any, cpus: Sequence[int] | None = None) -> list[SeedGroup]
 
 
 def group_spec(spec: Any, group: SeedGroup) -> Any:
-    """``spec`` restricted to the group's seeds, pinned to its CPU (so the update thread's
-    second-CPU overlap is off), in the same run directories as the whole spec."""
-    per_seed = len(spec.seeds) > 1 if spec.seed_dirs is None else spec.seed_dirs
-    return dataclasses.replace(spec, seeds=group.seeds, seed_dirs=per_seed, cpu=group.cpu)
+    """``spec`` restricted to the group's seeds, pinned to its CPU, in the same run
+    directories as the whole spec."""
+    return dataclasses.replace(spec, seeds=group.seeds, seed_dirs=spec.per_seed_dirs,
+                               cpu=group.cpu)
 
 
 # ---------------------------------------------------------------------------------------

@@ -132,9 +132,10 @@ class RunSpec:
     tensorboard: bool = False
     """Also write TensorBoard scalars to RUN/tensorboard/ (needs pip install 'pglab[tensorboard]')."""
     cpu: int | str | tuple[int, int] | None = "auto"
-    """CPUs while training (see `pglab.runtime.training_cpus`): "auto" (the least busy CPU,
-    plus an idle second one for the envs when the agent has critic-only updates), "one",
-    "none"/None, a CPU index, or an (update, host) pair."""
+    """CPUs while training (see `pglab.runtime.training_cpus`): "auto" (several seeds and
+    CPUs: per-core seed groups, `pglab.training.seed_groups`; else the least busy CPU),
+    "one", "none"/None, a CPU index, or an (update, host) pair (envs on the host CPU while
+    critic-only updates run on the other; `pglab.training.update_thread`)."""
     callbacks: tuple = ()
     """Callables told of each evaluation and log row (`pglab.training.callbacks`); True
     from one stops that seed's run cleanly. Not part of the run's identity."""
@@ -155,6 +156,11 @@ class RunSpec:
             object.__setattr__(self, "loop", default_loop_config(self.algo))
         object.__setattr__(self, "out", Path(self.out))
 
+    @property
+    def per_seed_dirs(self) -> bool:
+        """Whether each seed has its own ``out/seed=S/``: `seed_dirs`, or several seeds."""
+        return len(self.seeds) > 1 if self.seed_dirs is None else self.seed_dirs
+
     def config_json(self, seed: int) -> dict:
         return {"algo": self.algo, "preset": self.preset, "env_id": self.env_id, "seed": seed,
                 "steps": self.loop.steps, "agent": config_to_dict(self.agent),
@@ -165,8 +171,7 @@ class RunSpec:
 
 def run_dirs(spec: RunSpec) -> list[Path]:
     """The run directory of each seed: ``out`` alone, or ``out/seed=S`` for several seeds."""
-    per_seed = len(spec.seeds) > 1 if spec.seed_dirs is None else spec.seed_dirs
-    return [spec.out / f"seed={s}" if per_seed else spec.out for s in spec.seeds]
+    return [spec.out / f"seed={s}" if spec.per_seed_dirs else spec.out for s in spec.seeds]
 
 
 class TrainingDiverged(ValueError):

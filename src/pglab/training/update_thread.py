@@ -5,13 +5,18 @@
 either in the caller or on a thread of their own.
 
 Why a thread: the off-policy loop's update and MuJoCo's physics each fill a core's cache:
-run one after the other on one core, each starts cold (MuJoCo's step took ~100 µs in the
-loop against ~40 µs alone, and the update ~25% longer than back to back). With two CPUs,
-the jitted calls run in order on one thread pinned to the update CPU while the caller, on
-the host CPU, steps the envs. XLA releases the GIL while it computes and `mujoco.mj_step`
-does too, so the two overlap; only the Python around them takes turns. A second CPU pays
-only for updates that can run beside the envs, those that leave the policy unchanged
-(`pglab.agents.Algorithm.critic_only_updates`): ``cpu="auto"`` takes one only then.
+run one after the other on one core, each starts cold. With two CPUs (``cpu=(N, M)``), the
+jitted calls run in order on one thread pinned to the update CPU while the caller, on the
+host CPU, steps the envs. XLA releases the GIL while it computes and `mujoco.mj_step` does
+too, so the two can overlap; only the Python around them takes turns. Only updates that
+leave the policy unchanged (`pglab.agents.Algorithm.critic_only_updates`) run beside the
+envs, so a pair is used only for agents that have them.
+
+It is opt-in: ``cpu="auto"`` takes one CPU. On this project's 2-core machine the overlap
+ran one TD3 HalfCheetah seed at 569 env steps/s against 1,106 on one pinned CPU, and five
+seeds at 1,293 against 2,008 (benchmarks/RESULTS.md), although an earlier measurement
+there had it 9-12% ahead; a user whose machine differs can measure with
+``benchmarks/offpolicy_speed.py --pglab-cpu auto 0,1``.
 
 Hand-written rather than `concurrent.futures`: a round trip through a `ThreadPoolExecutor`
 future costs tens of µs in locks and conditions, per env step; a `queue.SimpleQueue` per
@@ -150,13 +155,14 @@ def placed_updates(cpu: int | str | tuple[int, int] | None,
                    critic_only_updates: bool) -> Iterator[Updates]:
     """Pin the loop for the block (`pglab.runtime.training_cpus`) and yield its `Updates`.
 
-    ``cpu="auto"`` takes a second CPU for the host (envs, replay, noise) only when the
-    agent has ``critic_only_updates`` to run beside it: otherwise no update runs beside the
-    envs and a second CPU would only add hand-offs. With a host CPU, the calls run on a
-    thread pinned to the update CPU, under a short GIL switch interval (`SWITCH_INTERVAL`).
+    An (update, host) pair runs the calls on a thread pinned to the update CPU, under a
+    short GIL switch interval (`SWITCH_INTERVAL`), while the caller steps the envs on the
+    host CPU — but only when the agent has ``critic_only_updates`` to run beside the envs:
+    otherwise a second CPU would only add hand-offs, and the update CPU does everything.
+    ``auto`` is one CPU (see the module's docstring).
     """
-    if cpu == "auto" and not critic_only_updates:
-        cpu = "one"
+    if isinstance(cpu, tuple) and not critic_only_updates:
+        cpu = cpu[0]
     with training_cpus(cpu) as cpus:
         if cpus.host is None:
             yield Updates(None)
