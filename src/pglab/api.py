@@ -72,6 +72,7 @@ def run_spec(spec: Any, *, quiet: bool = False,
 
 def train(algo: str, env: str, *, out: str | Path, steps: int | None = None,
           seeds: Sequence[int] | None = None, preset: str | None = None,
+          hyperparams: str | None = None,
           config: Mapping[str, Any] | str | Path | None = None,
           eval_every: int | None = None, eval_episodes: int | None = None,
           callbacks: Iterable[Callable[[dict], bool | None]] = (), quiet: bool = False,
@@ -87,6 +88,9 @@ def train(algo: str, env: str, *, out: str | Path, steps: int | None = None,
             ``cpu="auto"`` on several allowed CPUs, as per-core groups of such batches, one
             process each (same run directories).
         preset: a TD3-ALD paper configuration (`list_presets()`).
+        hyperparams: ``"zoo"`` starts from the tuned settings of ``algo`` on ``env``
+            (``--hyperparams``; `pglab.hyperparams`: rl-baselines3-zoo's, for ppo, td3 and
+            sac), applied before ``config``; ``config.json`` records it.
         config: agent and loop settings — a dict (flat keys, ``agent.x``/``loop.x`` keys or
             ``agent:``/``loop:`` sub-mappings; `default_config` lists them) or the path of
             a YAML file of the same (``--config``).
@@ -108,7 +112,9 @@ def train(algo: str, env: str, *, out: str | Path, steps: int | None = None,
     Raises:
         ConfigError: an invalid setting; the message names the field and allowed range.
     """
-    from pglab.settings import build_run_spec
+    import warnings
+
+    from pglab.settings import build_run_spec, idle_warmup
 
     file, settings = (config, None) if isinstance(config, (str, Path)) else (None, config)
     try:
@@ -116,9 +122,12 @@ def train(algo: str, env: str, *, out: str | Path, steps: int | None = None,
                               seeds=tuple(int(s) for s in seeds) if seeds is not None else (),
                               preset=preset, config_file=file, config=settings,
                               eval_every=eval_every, eval_episodes=eval_episodes,
-                              tensorboard=tensorboard, cpu=cpu)
+                              tensorboard=tensorboard, cpu=cpu, hyperparams=hyperparams)
     except ValueError as e:
         raise ConfigError(str(e)) from None
+    idle = idle_warmup(spec.loop)
+    if idle is not None:
+        warnings.warn(f"pglab.train({algo!r}, {env!r}): {idle}", stacklevel=2)
     return run_spec(spec, quiet=quiet, callbacks=callbacks)
 
 

@@ -1,9 +1,10 @@
 """A run's settings resolved into validated configs: what `pglab train`'s ``--config``,
 ``--set`` and options, `pglab.train`'s arguments and a sweep's layers of settings mean.
 
-Precedence, lowest first: the algorithm's defaults, its ``preset``, the settings file
-(``--config``) or the Python API's ``config`` dict, ``--set key=value``, then the options
-``--steps``, ``--eval-every`` and ``--eval-episodes``. A layer of settings holds flat keys
+Precedence, lowest first: the algorithm's defaults, its ``preset``, the tuned settings of
+the env (``--hyperparams zoo``, `pglab.hyperparams`), the settings file (``--config``) or
+the Python API's ``config`` dict, ``--set key=value``, then the options ``--steps``,
+``--eval-every`` and ``--eval-episodes``. A layer of settings holds flat keys
 (each goes to whichever of the agent and loop configs has that field), ``agent.``/``loop.``
 prefixed keys or ``agent:``/``loop:`` sub-mappings; a file or dict may also hold the run's
 own keys (`TOP_KEYS`), which the options override. An error in a settings file names the
@@ -22,9 +23,10 @@ from pglab.config import YamlLocations, apply_overrides, load_yaml, parse_assign
 from pglab.runtime import parse_cpu
 
 __all__ = ["TOP_KEYS", "split_settings", "default_configs", "apply_settings",
-           "resolve_configs", "read_settings_file", "build_run_spec", "resume_run_spec"]
+           "resolve_configs", "apply_hyperparams", "read_settings_file", "build_run_spec",
+           "resume_run_spec"]
 
-TOP_KEYS = ("algo", "env", "preset", "steps", "seed", "seeds")
+TOP_KEYS = ("algo", "env", "preset", "hyperparams", "steps", "seed", "seeds")
 
 
 def split_settings(settings: Mapping[str, Any], agent_cfg: Any, loop_cfg: Any
@@ -72,12 +74,16 @@ def apply_settings(agent: Any, loop: Any, settings: Mapping[str, Any], source: s
     return agent, apply_overrides(loop, l, source=source)
 
 
-def resolve_configs(algo: str, preset: str | None, layers: list[tuple[str, dict]]
+def resolve_configs(algo: str, preset: str | None, layers: list[tuple[str, dict]], *,
+                    hyperparams: str | None = None, env: str | None = None
                     ) -> tuple[Any, Any]:
     """The validated (agent, loop) configs of ``algo``/``preset`` with each layer of settings
     applied in turn; a layer is (source name for messages, {key: value}) with flat keys,
-    ``agent.``/``loop.`` prefixes or ``agent:``/``loop:`` sub-mappings."""
+    ``agent.``/``loop.`` prefixes or ``agent:``/``loop:`` sub-mappings. ``hyperparams``
+    (e.g. "zoo") applies the tuned settings of ``env`` first (`apply_hyperparams`)."""
     agent, loop = default_configs(algo, preset)
+    if hyperparams is not None:
+        agent, loop = apply_hyperparams(agent, loop, hyperparams, algo, env)
     for source, settings in layers:
         agent, loop = apply_settings(agent, loop, settings, source)
     return agent, loop
@@ -103,10 +109,10 @@ def _one_by_one(settings: Mapping[str, Any]) -> Iterator[tuple[tuple, dict]]:
             yield (key,), {key: value}
 
 
-def _apply_file(agent: Any, loop: Any, settings: Mapping[str, Any], where: YamlLocations
-                ) -> tuple[Any, Any]:
+def _apply_file(agent: Any, loop: Any, settings: Mapping[str, Any], where: YamlLocations,
+                prefix: tuple = ()) -> tuple[Any, Any]:
     """`apply_settings` of a settings file; an error names the file, and the line and key of
-    the first setting that fails on its own."""
+    the first setting that fails on its own (``prefix``: the settings' key path in it)."""
     label = where.source
 
     def unlabelled(e: ValueError) -> str:
@@ -121,9 +127,22 @@ def _apply_file(agent: Any, loop: Any, settings: Mapping[str, Any], where: YamlL
         try:
             apply_settings(agent, loop, alone, label)
         except ValueError as e:
-            raise where.error(path, unlabelled(e)) from None
+            raise where.error(prefix + path, unlabelled(e)) from None
     # Only a combination of settings fails (a check across fields): no one line to name.
     raise ValueError(f"{label}: {unlabelled(error)}") from None
+
+
+def apply_hyperparams(agent: Any, loop: Any, source: str, algo: str, env: str | None
+                      ) -> tuple[Any, Any]:
+    """(agent, loop) with the tuned settings of ``algo`` on ``env`` from ``source``
+    (`pglab.hyperparams`) applied; an env without them is a ValueError listing those with
+    them, and a setting that fails names its file, line and key."""
+    from pglab.hyperparams import tuned_settings
+
+    if env is None:
+        raise ValueError(f"--hyperparams {source} needs the env, to pick its settings")
+    tuned = tuned_settings(source, algo, env)
+    return _apply_file(agent, loop, tuned.settings, tuned.where, tuned.path)
 
 
 def _one_of(names: Sequence[str]) -> str:
@@ -137,9 +156,11 @@ def build_run_spec(algo: str | None, env: str | None, *, out: str | Path | None,
                    config_file: str | Path | None = None,
                    config: Mapping[str, Any] | None = None, assignments: Sequence[str] = (),
                    eval_every: int | None = None, eval_episodes: int | None = None,
-                   tensorboard: bool = False, cpu: str = "auto") -> Any:
+                   tensorboard: bool = False, cpu: str = "auto",
+                   hyperparams: str | None = None) -> Any:
     """The validated `RunSpec` of `pglab train`'s options (``config_file`` is ``--config``,
-    ``assignments`` the ``--set`` strings) and of `pglab.train`'s (``config``, its dict)."""
+    ``assignments`` the ``--set`` strings, ``hyperparams`` ``--hyperparams``) and of
+    `pglab.train`'s (``config``, its dict)."""
     from pglab.agents import ALGORITHMS
     from pglab.training.spec import RunSpec
 
@@ -151,6 +172,7 @@ def build_run_spec(algo: str | None, env: str | None, *, out: str | Path | None,
     algo = algo or top.get("algo")
     env = env or top.get("env")
     preset = preset or top.get("preset")
+    hyperparams = hyperparams or top.get("hyperparams")
     if algo is None:
         raise ValueError(f"--algo is required ({_one_of(ALGORITHMS)})")
     if env is None:
@@ -163,6 +185,8 @@ def build_run_spec(algo: str | None, env: str | None, *, out: str | Path | None,
         (seed,) if seed is not None else tuple(np.atleast_1d(top.get("seeds", top.get(
             "seed", 0))).tolist()))
     agent, loop = default_configs(algo, preset)
+    if hyperparams is not None:
+        agent, loop = apply_hyperparams(agent, loop, hyperparams, algo, env)
     if where is not None:
         agent, loop = _apply_file(agent, loop, layers["file"], where)
     agent, loop = apply_settings(agent, loop, layers["dict"], "config")
@@ -172,7 +196,8 @@ def build_run_spec(algo: str | None, env: str | None, *, out: str | Path | None,
                                       ("eval_episodes", eval_episodes)) if v is not None}
     loop = apply_overrides(loop, loop_changes, source="option")
     return RunSpec(algo=algo, env_id=env, seeds=seeds, out=Path(out), agent=agent, loop=loop,
-                   preset=preset, tensorboard=tensorboard, cpu=parse_cpu(cpu))
+                   preset=preset, tensorboard=tensorboard, cpu=parse_cpu(cpu),
+                   hyperparams=hyperparams)
 
 
 def resume_run_spec(out: str | Path | None, *, steps: int | None = None,
@@ -202,4 +227,5 @@ def resume_run_spec(out: str | Path | None, *, steps: int | None = None,
     seeds = tuple(sorted(int(c["seed"]) for c in configs))
     return RunSpec(algo=first["algo"], env_id=first["env_id"], seeds=seeds, out=out,
                    agent=agent, loop=loop, preset=first.get("preset"), seed_dirs=seed_dirs,
-                   tensorboard=tensorboard, cpu=parse_cpu(cpu))
+                   tensorboard=tensorboard, cpu=parse_cpu(cpu),
+                   hyperparams=first.get("hyperparams"))

@@ -100,12 +100,12 @@ def expand(sweep: SweepSpec, out: str | Path, scale: float = 1.0) -> Plan:
     for c in sweep.configs:
         for env in sweep.envs:
             for point in grid_points(c):
-                agent, loop = resolve(sweep, c, point)
+                agent, loop = resolve(sweep, c, point, env=env)
                 loop = scaled_warmup(loop, scale)
                 name = grid_name(point)
                 spec = RunSpec(algo=c.algo, env_id=env, seeds=sweep.seeds,
                                out=out / c.name / env / name, agent=agent, loop=loop,
-                               preset=c.preset, seed_dirs=True)
+                               preset=c.preset, seed_dirs=True, hyperparams=c.hyperparams)
                 groups.append(Group(c.name, env, point, name, spec,
                                     tuple(run_id(spec, s) for s in sweep.seeds)))
     return Plan(sweep, out, scale, tuple(groups))

@@ -12,6 +12,7 @@ The format (every key but ``configs`` and ``envs`` has a default)::
       a:                          # a configuration: its name is a directory name
         algo: td3
         preset: a                 # optional
+        hyperparams: zoo          # optional: start from each env's tuned settings
         settings: {tau: 0.001}    # optional fixed fields of this configuration
         grid:                     # optional: the cross product of these lists
           exploration_sigma: [0.01, 0.1, 0.2]
@@ -19,7 +20,8 @@ The format (every key but ``configs`` and ``envs`` has a default)::
 Parsed with `pglab.config.load_yaml` (``yaml.safe_load``, keeping each key's line); every
 configuration and every grid point is validated into the typed agent and loop configs of
 `pglab.training` before anything runs, and an error names the file, the line and the
-offending key.
+offending key. A configuration's ``hyperparams`` (`pglab.hyperparams`) is applied per env,
+before every ``settings`` layer; the sweep's ``steps`` and ``evaluation`` still win.
 """
 
 from __future__ import annotations
@@ -38,7 +40,7 @@ __all__ = ["SpecError", "ConfigSpec", "SweepSpec", "load_sweep", "parse_sweep", 
            "grid_name", "scaled", "is_theory_spec"]
 
 TOP_KEYS = ("name", "envs", "seeds", "steps", "evaluation", "settings", "configs")
-CONFIG_KEYS = ("algo", "preset", "settings", "grid", "summary")
+CONFIG_KEYS = ("algo", "preset", "hyperparams", "settings", "grid", "summary")
 EVAL_KEYS = ("every", "episodes")
 NAME_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.+-]*")
 
@@ -55,6 +57,8 @@ class ConfigSpec:
     settings: dict
     grid: dict[str, tuple]
     summary: str = ""
+    hyperparams: str | None = None
+    """Tuned settings applied per env before the settings layers (`pglab.hyperparams`)."""
 
 
 @dataclass(frozen=True)
@@ -187,7 +191,7 @@ def parse_sweep(text: str, source: str = "<string>") -> SweepSpec:
             grid[key] = tuple(values)
         configs.append(ConfigSpec(cname, str(raw["algo"]), raw.get("preset"),
                                   check_mapping(where, path + ("settings",), raw.get("settings")),
-                                  grid, str(raw.get("summary", ""))))
+                                  grid, str(raw.get("summary", "")), raw.get("hyperparams")))
     sweep = SweepSpec(name, tuple(envs), tuple(seeds), steps, eval_every, eval_episodes,
                       settings, tuple(configs), source, text)
     _validate(sweep, where)
@@ -218,17 +222,19 @@ def grid_name(point: dict) -> str:
     return name
 
 
-def resolve(sweep: SweepSpec, config: ConfigSpec, point: dict, *, steps: int | None = None,
-            eval_every: int | None = None, eval_episodes: int | None = None
-            ) -> tuple[Any, Any]:
-    """The (agent, loop) configs of one grid point of one configuration."""
+def resolve(sweep: SweepSpec, config: ConfigSpec, point: dict, *, env: str | None = None,
+            steps: int | None = None, eval_every: int | None = None,
+            eval_episodes: int | None = None) -> tuple[Any, Any]:
+    """The (agent, loop) configs of one grid point of one configuration on ``env`` (needed
+    only with the configuration's ``hyperparams``)."""
     from pglab.settings import resolve_configs
 
     loop_fixed = {"steps": steps or sweep.steps, "eval_every": eval_every or sweep.eval_every,
                   "eval_episodes": eval_episodes or sweep.eval_episodes}
     return resolve_configs(config.algo, config.preset, [
         ("settings", sweep.settings), (f"configs.{config.name}.settings", config.settings),
-        (f"configs.{config.name}.grid", point), ("evaluation", loop_fixed)])
+        (f"configs.{config.name}.grid", point), ("evaluation", loop_fixed)],
+        hyperparams=config.hyperparams, env=env)
 
 
 def _validate(sweep: SweepSpec, where: YamlLocations) -> None:
@@ -244,26 +250,40 @@ def _validate(sweep: SweepSpec, where: YamlLocations) -> None:
         if c.preset is not None and c.preset not in PRESETS:
             raise where.error(path + ("preset",), f"unknown preset {c.preset!r} (known: "
                                                   f"{', '.join(PRESETS)})")
+        # Without hyperparams the configs are the same on every env: one env checks them.
+        envs = sweep.envs if c.hyperparams is not None else sweep.envs[:1]
+        from pglab.settings import resolve_configs
+        if c.hyperparams is not None:
+            for env in envs:
+                try:
+                    resolve_configs(c.algo, c.preset, [], hyperparams=c.hyperparams, env=env)
+                except ValueError as e:
+                    raise where.error(path + ("hyperparams",),
+                                      str(e).removeprefix("--")) from None
         layers = [(("settings",), sweep.settings), (path + ("settings",), c.settings)]
         for key in c.grid:
             layers.append((path + ("grid", key), {key: c.grid[key][0]}))
-        # Each layer on its own first, so an error points at the key that caused it.
-        from pglab.settings import resolve_configs
-        for p, settings in layers:
-            for key, value in settings.items():
+        # Each layer on its own first (over the tuned settings, if any), so an error points
+        # at the key that caused it.
+        for env in envs:
+            on = f" (on {env}, with hyperparams {c.hyperparams})" if c.hyperparams else ""
+            for p, settings in layers:
+                for key, value in settings.items():
+                    try:
+                        resolve_configs(c.algo, c.preset, [("spec", {key: value})],
+                                        hyperparams=c.hyperparams, env=env)
+                    except ValueError as e:
+                        loc = p if p[-1] == key else p + (key,)
+                        raise where.error(loc, _strip_source(str(e)) + on) from None
+            for point in grid_points(c):
                 try:
-                    resolve_configs(c.algo, c.preset, [("spec", {key: value})])
+                    grid_name(point)
+                    resolve(sweep, c, point, env=env)
                 except ValueError as e:
-                    loc = p if p[-1] == key else p + (key,)
-                    raise where.error(loc, _strip_source(str(e))) from None
-        for i, point in enumerate(grid_points(c)):
-            try:
-                grid_name(point)
-                resolve(sweep, c, point)
-            except ValueError as e:
-                bad = next((k for k in point if k in str(e)), None)
-                loc = path + ("grid", bad) if bad else path
-                raise where.error(loc, f"grid point {point}: {_strip_source(str(e))}") from None
+                    bad = next((k for k in point if k in str(e)), None)
+                    loc = path + ("grid", bad) if bad else path
+                    raise where.error(loc, f"grid point {point}: {_strip_source(str(e))}"
+                                           f"{on}") from None
 
 
 def _strip_source(msg: str) -> str:
@@ -308,7 +328,7 @@ def scaled(sweep: SweepSpec, scale: float) -> SweepSpec:
     n_seeds = min(len(sweep.seeds), max(2, math.ceil(scale * len(sweep.seeds))))
     configs = tuple(ConfigSpec(c.name, c.algo, c.preset, c.settings,
                                {k: thin_values(v, max(2, math.ceil(scale * len(v))))
-                                for k, v in c.grid.items()}, c.summary)
+                                for k, v in c.grid.items()}, c.summary, c.hyperparams)
                     for c in sweep.configs)
     return SweepSpec(sweep.name, sweep.envs, sweep.seeds[:n_seeds], steps, every, episodes,
                      sweep.settings, configs, sweep.source, sweep.text)

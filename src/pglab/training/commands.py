@@ -11,10 +11,12 @@ import numpy as np
 import tyro
 
 from pglab.agents import ALGORITHMS, PRESETS
+from pglab.hyperparams import SOURCES
 
 # The registries are the one list of names; tyro shows these choices in --help.
 AlgoName = Literal[tuple(ALGORITHMS)]  # type: ignore[valid-type]
 PresetName = Literal[tuple(PRESETS)]  # type: ignore[valid-type]
+HyperparamsName = Literal[tuple(SOURCES)]  # type: ignore[valid-type]
 
 
 @dataclass(frozen=True)
@@ -35,8 +37,10 @@ class Train:
     """Several seeds, trained as one vmapped batch per process: with --cpu auto and several allowed CPUs, contiguous groups of them, one process per CPU (not with Python callbacks); otherwise all in one process. Same run directories either way; a seed's numbers differ between the two only by the rounding of batched kernels (another batch size)."""
     preset: PresetName | None = None
     """TD3-ALD paper configuration: a, b (with --algo td3) or c, d, e (with --algo td3-ald)."""
+    hyperparams: HyperparamsName | None = None
+    """Start from tuned settings for this algo and env (zoo: rl-baselines3-zoo's, for ppo, td3 and sac on MuJoCo and classic-control tasks; README lists them), applied before --config and --set, and recorded in config.json."""
     config: Path | None = None
-    """YAML file of settings: agent and loop fields (flat or under agent:/loop:), and any of algo, env, preset, steps, seeds."""
+    """YAML file of settings: agent and loop fields (flat or under agent:/loop:), and any of algo, env, preset, hyperparams, steps, seeds."""
     set: tuple[str, ...] = ()
     """Overrides key=value, applied after --config, e.g. --set tau=0.001 actor_hidden=[64,64]."""
     eval_every: int | None = None
@@ -64,7 +68,7 @@ def run_spec_of(cfg: Train) -> Any:
                           seeds=cfg.seeds, preset=cfg.preset, config_file=cfg.config,
                           assignments=cfg.set, eval_every=cfg.eval_every,
                           eval_episodes=cfg.eval_episodes, tensorboard=cfg.tensorboard,
-                          cpu=cfg.cpu)
+                          cpu=cfg.cpu, hyperparams=cfg.hyperparams)
 
 
 def train(cfg: Train) -> int:

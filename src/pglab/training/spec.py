@@ -139,6 +139,9 @@ class RunSpec:
     callbacks: tuple = ()
     """Callables told of each evaluation and log row (`pglab.training.callbacks`); True
     from one stops that seed's run cleanly. Not part of the run's identity."""
+    hyperparams: str | None = None
+    """The tuned settings the configs started from (`pglab.hyperparams`, e.g. "zoo"), or
+    None; recorded in config.json only when set, so other runs' config.json is unchanged."""
 
     def __post_init__(self):
         if self.algo not in ALGORITHMS:
@@ -162,11 +165,14 @@ class RunSpec:
         return len(self.seeds) > 1 if self.seed_dirs is None else self.seed_dirs
 
     def config_json(self, seed: int) -> dict:
-        return {"algo": self.algo, "preset": self.preset, "env_id": self.env_id, "seed": seed,
-                "steps": self.loop.steps, "agent": config_to_dict(self.agent),
-                "loop": {k: v for k, v in config_to_dict(self.loop).items() if k != "steps"},
-                "agent_type": type(self.agent).__name__, "versions": versions(),
-                "created": datetime.now(timezone.utc).isoformat(timespec="seconds")}
+        out = {"algo": self.algo, "preset": self.preset, "env_id": self.env_id, "seed": seed,
+               "steps": self.loop.steps, "agent": config_to_dict(self.agent),
+               "loop": {k: v for k, v in config_to_dict(self.loop).items() if k != "steps"},
+               "agent_type": type(self.agent).__name__, "versions": versions(),
+               "created": datetime.now(timezone.utc).isoformat(timespec="seconds")}
+        if self.hyperparams is not None:
+            out["hyperparams"] = self.hyperparams
+        return out
 
 
 def run_dirs(spec: RunSpec) -> list[Path]:
