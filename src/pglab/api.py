@@ -112,9 +112,7 @@ def train(algo: str, env: str, *, out: str | Path, steps: int | None = None,
     Raises:
         ConfigError: an invalid setting; the message names the field and allowed range.
     """
-    import warnings
-
-    from pglab.settings import build_run_spec, idle_warmup
+    from pglab.settings import build_run_spec
 
     file, settings = (config, None) if isinstance(config, (str, Path)) else (None, config)
     try:
@@ -125,9 +123,6 @@ def train(algo: str, env: str, *, out: str | Path, steps: int | None = None,
                               tensorboard=tensorboard, cpu=cpu, hyperparams=hyperparams)
     except ValueError as e:
         raise ConfigError(str(e)) from None
-    idle = idle_warmup(spec.loop)
-    if idle is not None:
-        warnings.warn(f"pglab.train({algo!r}, {env!r}): {idle}", stacklevel=2)
     return run_spec(spec, quiet=quiet, callbacks=callbacks)
 
 
@@ -368,4 +363,3 @@ def evaluate(policy: Policy | Callable[[np.ndarray], Any], env: str | Any, episo
             env.close()
     return {"mean": float(np.mean(returns)), "std": float(np.std(returns)),
             "lengths": lengths, "returns": returns, "episodes": episodes}
-
