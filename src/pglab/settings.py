@@ -229,3 +229,25 @@ def resume_run_spec(out: str | Path | None, *, steps: int | None = None,
                    agent=agent, loop=loop, preset=first.get("preset"), seed_dirs=seed_dirs,
                    tensorboard=tensorboard, cpu=parse_cpu(cpu),
                    hyperparams=first.get("hyperparams"))
+
+
+def idle_warmup(loop: Any) -> str | None:
+    """Why a run with this loop config never updates its networks, or None where it does.
+
+    The off-policy loop updates from step ``learning_starts`` on (`pglab.training.offpolicy`),
+    so with ``learning_starts >= steps`` a run trains nothing: every evaluation scores the
+    initial policy, and a sweep's curves come out flat and alike. ``random_steps`` alone does
+    not stop the updates (they then learn from random actions only). An on-policy loop has
+    no ``learning_starts``: it updates after every rollout, and its budget is rounded up to
+    whole rollouts.
+
+    Args:
+        loop: a loop config, or a mapping with ``steps`` and ``learning_starts`` (a run's
+            config.json holds them as ``steps`` and ``loop.learning_starts``).
+    """
+    get = loop.get if isinstance(loop, Mapping) else (lambda key: getattr(loop, key, None))
+    steps, starts = get("steps"), get("learning_starts")
+    if steps is None or starts is None or starts < steps:
+        return None
+    return (f"learning_starts {starts:,} ≥ steps {steps:,}: the random warm-up covers the "
+            f"whole budget and no update ever happens (lower learning_starts or raise steps)")

@@ -28,7 +28,7 @@ class Train:
     env: str | None = None
     """Gymnasium env id, e.g. HalfCheetah-v5 (required unless --resume)."""
     out: Path | None = None
-    """Run directory; with several seeds each goes to OUT/seed=S/."""
+    """Run directory (required); with several seeds each goes to OUT/seed=S/."""
     steps: int | None = None
     """Env steps per seed (default 1 000 000)."""
     seed: int | None = None
@@ -75,9 +75,15 @@ def train(cfg: Train) -> int:
     from rich.console import Console
 
     from pglab.api import run_spec
+    from pglab.settings import idle_warmup
 
     console = Console(stderr=True)
-    for run in run_spec(run_spec_of(cfg), quiet=cfg.quiet):
+    spec = run_spec_of(cfg)
+    idle = idle_warmup(spec.loop)
+    if idle is not None:
+        console.print(f"pglab train: warning: {idle}", highlight=False, markup=False,
+                      soft_wrap=True)
+    for run in run_spec(spec, quiet=cfg.quiet):
         s = run.summary or {}
         console.print(f"{run.dir}: step {s.get('step')}, final eval return "
                       f"{s.get('final_return_mean', float('nan')):.2f}", highlight=False)
