@@ -1,6 +1,7 @@
 """The `pglab` command: help texts, the JSON contract of `theory run`, clear errors."""
 
 import json
+import re
 import subprocess
 import sys
 
@@ -48,8 +49,64 @@ def test_train_help_lists_the_registries_choices(capsys):
         main(["train", "--help"])
     assert e.value.code == 0
     out = capsys.readouterr().out
-    assert "{None," + ",".join(ALGORITHMS) + "}" in out
-    assert "{None," + ",".join(PRESETS) + "}" in out
+    assert "{" + ",".join(ALGORITHMS) + "}" in out
+    assert "{" + ",".join(PRESETS) + "}" in out
+
+
+def leaves(tree=TREE, path=()):
+    for name, node in tree.items():
+        if isinstance(node, dict):
+            yield from leaves(node, (*path, name))
+        else:
+            yield (*path, name)
+
+
+# tyro's hint for an option, at the end of its help line: "(default: X)".
+TYRO_HINT = re.compile(r"\(default: [^()]*\)$")
+
+
+def test_every_option_shows_its_real_default_once(capsys, monkeypatch):
+    # Wide enough that each option's help is one line, so each line can be checked alone.
+    monkeypatch.setenv("COLUMNS", "1000")
+    for path in leaves():
+        with pytest.raises(SystemExit) as e:
+            main([*path, "--help"])
+        assert e.value.code == 0
+        out = capsys.readouterr().out
+        assert "{None" not in out and "(default: None)" not in out, path
+        assert "(default: )" not in out, path  # an empty tuple's hint
+        for line in (ln.strip("│ ") for ln in out.splitlines()):
+            hint = TYRO_HINT.search(line)
+            said = re.search(r"(?i)\b(default|required)\b", line[:hint.start()] if hint else "")
+            assert not (hint and said), (path, line)  # the docstring already names it
+    # What the options say instead: the docstring's own default, or "(optional)".
+    monkeypatch.setenv("COLUMNS", "1000")
+    with pytest.raises(SystemExit):
+        main(["train", "--help"])
+    lines = [ln.strip("│ ") for ln in capsys.readouterr().out.splitlines()]
+    lines = {ln.split()[0]: ln for ln in lines if ln.startswith("--")}
+    assert lines["--steps"].endswith("Env steps per seed (default 1 000 000).")
+    assert lines["--config"].endswith("(optional)")
+    assert lines["--cpu"].endswith("(default: auto)")
+
+
+def test_parsing_keeps_none_for_options_left_out():
+    import tyro
+
+    from pglab.cli import help_registry
+    from pglab.training.commands import Train
+
+    cfg = tyro.cli(Train, args=["--algo", "td3", "--seeds", "1", "2"],
+                   config=(tyro.conf.DisallowNone,), registry=help_registry())
+    assert (cfg.algo, cfg.seeds, cfg.steps, cfg.preset, cfg.set) == ("td3", (1, 2), None,
+                                                                    None, ())
+
+
+def test_top_level_help_says_what_the_demo_does(capsys):
+    _, out, _ = run_cli(capsys, "--help")
+    line = next(ln for ln in out.splitlines() if ln.strip().startswith("demo "))
+    for what in ("four minutes", "bounds", "TD3-ALD", "PPO vs TRPO", "report.md"):
+        assert what in line
 
 
 def test_unknown_command_is_a_clear_error(capsys):
@@ -157,3 +214,109 @@ def test_theory_two_state_and_lqr(capsys, tmp_path):
 def test_theory_hard_bad_chain_length(capsys):
     code, _, err = run_cli(capsys, "theory", "hard", "--chain-lengths", "3", "--quiet")
     assert code == 2 and "--chain-lengths are [3]" in err
+
+
+# --------------------------------------------------------------------------- idle warm-up
+
+
+def test_idle_warmup_is_a_warm_up_as_long_as_the_budget():
+    from pglab.settings import idle_warmup
+    from pglab.training.spec import LoopConfig, OnPolicyLoopConfig
+
+    msg = idle_warmup(LoopConfig(steps=4000))  # learning_starts 10 000 by default
+    assert msg is not None and "learning_starts 10,000 ≥ steps 4,000" in msg
+    assert "no update ever happens" in msg
+    assert idle_warmup(LoopConfig(steps=4000, learning_starts=4000)) is not None
+    assert idle_warmup(LoopConfig(steps=4001, learning_starts=4000)) is None
+    # Random actions for the whole budget still leave the updates (on random data).
+    assert idle_warmup(LoopConfig(steps=4000, learning_starts=100, random_steps=9000)) is None
+    assert idle_warmup(OnPolicyLoopConfig(steps=10)) is None  # no warm-up: updates per rollout
+    # A run's config.json: steps at the top, learning_starts under loop.
+    assert idle_warmup({"steps": 500, "learning_starts": 500}) is not None
+    assert idle_warmup({"steps": 500}) is None
+
+
+def test_train_warns_before_a_run_that_never_updates(capsys, monkeypatch, tmp_path):
+    import warnings
+
+    import pglab
+    import pglab.api
+
+    started = []
+    monkeypatch.setattr(pglab.api, "run_spec", lambda spec, **kw: started.append(spec) or [])
+    with pytest.warns(UserWarning, match=r"pglab.train\('td3', 'Pendulum-v1'\): "
+                                         r"learning_starts 10,000 ≥ steps 4,000"):
+        pglab.train("td3", "Pendulum-v1", out=tmp_path / "a", steps=4000)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        pglab.train("td3", "Pendulum-v1", out=tmp_path / "b", steps=4000,
+                    config={"learning_starts": 1000})
+    code, _, err = run_cli(capsys, "train", "--algo", "sac", "--env", "Pendulum-v1",
+                           "--steps", "4000", "--out", str(tmp_path / "c"))
+    assert code == 0 and len(started) == 3
+    assert ("pglab train: warning: learning_starts 10,000 ≥ steps 4,000: the random warm-up "
+            "covers the whole budget") in " ".join(err.split())
+
+
+IDLE_SPEC = """\
+name: idle
+envs: [Pendulum-v1, MountainCarContinuous-v0]
+seeds: [0, 1]
+steps: 4000
+evaluation: {every: 1000, episodes: 2}
+configs:
+  a:
+    algo: td3
+    grid: {tau: [0.005, 0.01]}
+  b:
+    algo: sac
+    settings: {learning_starts: 1000}
+  c:
+    algo: ppo
+"""
+
+
+def test_sweep_plan_names_envs_grids_runs_and_runs_that_never_update(capsys, tmp_path):
+    spec = tmp_path / "idle.yaml"
+    spec.write_text(IDLE_SPEC)
+    assert main(["sweep", str(spec), "--out", str(tmp_path / "never"), "--dry-run"]) == 0
+    err = " ".join(capsys.readouterr().err.split())
+    assert "3 configurations × 2 envs (Pendulum-v1, MountainCarContinuous-v0), seeds 0, 1" in err
+    assert "a: td3, 2 grid points (tau ∈ [0.005, 0.01]) × 2 envs × 2 seeds = 8 runs" in err
+    assert "b: sac, 1 grid point (no grid) × 2 envs × 2 seeds = 4 runs" in err
+    assert ("warning: a on every env (8 runs): learning_starts 10,000 ≥ steps 4,000") in err
+    assert err.count("warning:") == 1  # b starts learning at 1 000, c is on-policy
+    assert not (tmp_path / "never").exists()
+
+
+def test_report_marks_runs_that_never_updated(capsys, tmp_path):
+    """Two configurations on one task, one seed each: a's config.json has learning_starts ≥
+    steps, b's does not; the report names a and marks its run."""
+    runs = []
+    for config, starts in (("a", 10_000), ("b", 100)):
+        rel = f"{config}/E-v0/default/seed=0"
+        d = tmp_path / rel
+        d.mkdir(parents=True)
+        (d / "config.json").write_text(json.dumps(
+            {"algo": "td3", "steps": 4000, "loop": {"learning_starts": starts}}))
+        (d / "eval.csv").write_text("step,return_mean,return_std,episode_length_mean,wall_time"
+                                    "\n0,-1.0,0.0,10.0,0.0\n4000,-1.0,0.0,10.0,1.0\n")
+        (d / "done.json").write_text("{}")
+        runs.append({"id": config, "config": config, "env": "E-v0", "grid": {},
+                     "grid_name": "default", "seed": 0, "run_dir": rel})
+    plan = {"name": "idle", "kind": "rl", "scale": 1.0, "created": "x", "steps": 4000,
+            "eval_every": 4000, "eval_episodes": 1, "seeds": [0], "envs": ["E-v0"],
+            "configs": {c: {"algo": "td3", "preset": None, "grid_keys": [], "summary": ""}
+                        for c in "ab"}, "runs": runs}
+    (tmp_path / "plan.json").write_text(json.dumps(plan))
+    code, _, _ = run_cli(capsys, "report", str(tmp_path))
+    md = " ".join((tmp_path / "report" / "report.md").read_text().split())
+    assert code == 0
+    assert ("Warning: 1 run never updated (a on every task): learning_starts 10,000 ≥ steps "
+            "4,000") in md
+    import csv
+
+    with open(tmp_path / "report" / "runs.csv") as f:
+        problems = {r["config"]: r["problem"] for r in csv.DictReader(f)}
+    assert problems["a"].startswith("never updated: learning_starts 10,000")
+    assert problems["b"] == ""

@@ -112,7 +112,9 @@ def train(algo: str, env: str, *, out: str | Path, steps: int | None = None,
     Raises:
         ConfigError: an invalid setting; the message names the field and allowed range.
     """
-    from pglab.settings import build_run_spec
+    import warnings
+
+    from pglab.settings import build_run_spec, idle_warmup
 
     file, settings = (config, None) if isinstance(config, (str, Path)) else (None, config)
     try:
@@ -123,6 +125,9 @@ def train(algo: str, env: str, *, out: str | Path, steps: int | None = None,
                               tensorboard=tensorboard, cpu=cpu, hyperparams=hyperparams)
     except ValueError as e:
         raise ConfigError(str(e)) from None
+    idle = idle_warmup(spec.loop)
+    if idle is not None:
+        warnings.warn(f"pglab.train({algo!r}, {env!r}): {idle}", stacklevel=2)
     return run_spec(spec, quiet=quiet, callbacks=callbacks)
 
 

@@ -7,10 +7,12 @@ parsed config. Library errors (`ValueError`) become a one-paragraph message and 
 
 from __future__ import annotations
 
+import dataclasses
 import errno
+import re
 import sys
 from dataclasses import dataclass
-from typing import Callable
+from typing import Annotated, Callable
 
 from rich.console import Console
 
@@ -105,12 +107,66 @@ TREE: dict[str, dict[str, Command] | Command] = {
         "two-state": Command("Two-state stay/switch problem: softmax PG vs NPG.",
                              *_theory("two-state")),
     },
-    "demo": Command("The main job on its embedded default: the theory demo, plots and "
-                    "report under demo-output/.", *_demo()),
+    "demo": Command("A tour in about four minutes: the theory lab's exact methods vs their "
+                    "bounds and the hard instance, natural gradients on the LQR, TD3 vs "
+                    "TD3-ALD and PPO vs TRPO; plots and report.md under demo-output/.",
+                    *_demo()),
 }
 
 GROUP_SUMMARIES = {"theory": "The exact theory lab on finite MDPs, the LQR and the hard "
                              "instance."}
+
+
+# Each option's default shows once in --help. tyro appends "(default: X)" to every
+# docstring: for an option whose None or () means "not given" that reads "(default: None)"
+# or "(default: )", and where the docstring already names the real default ("(default
+# 10)", "Default: 16 on local") it says it twice. So a docstring that names its default or
+# says when the option is required gets no hint, another option left unset by default gets
+# "(optional)", and the rest keep tyro's. `tyro.conf.DisallowNone` drops the "{None}|" that
+# tyro offers for `X | None` options: leaving the option out is what None means.
+_STATES_DEFAULT = re.compile(r"\b(default|required)\b", re.IGNORECASE)
+
+
+def _reflow(text: str) -> str:
+    """A docstring as one paragraph per blank-line-separated block: tyro keeps the line
+    breaks of indented continuation lines, which then break mid-sentence in --help."""
+    return "\n\n".join(" ".join(block.split()) for block in re.split(r"\n\s*\n", text))
+
+
+def _one_default(field):
+    """A field spec of tyro's with its helptext reflowed and its default hint as above."""
+    import tyro
+
+    text = field.helptext() if callable(field.helptext) else field.helptext
+    text = None if text is None else _reflow(text)
+    unset = field.default is None or (isinstance(field.default, tuple) and not field.default)
+    hint = "" if text and _STATES_DEFAULT.search(text) else "(optional)" if unset else None
+    typ = field.type if hint is None else Annotated[
+        field.type, tyro.conf.arg(help_behavior_hint=hint)]
+    return dataclasses.replace(field, type=typ, helptext=text)
+
+
+def help_registry():
+    """tyro's rules, with every dataclass command's options passed through `_one_default`."""
+    from tyro.constructors import ConstructorRegistry, StructConstructorSpec
+
+    registry = ConstructorRegistry()
+    inside: list[type] = []  # the rule asks tyro's own dataclass rule, which must not re-enter it
+
+    @registry.struct_rule
+    def one_default_per_option(info):
+        if inside or not dataclasses.is_dataclass(info.type):
+            return None
+        inside.append(info.type)
+        try:
+            spec = ConstructorRegistry.get_struct_spec(info)
+        finally:
+            inside.pop()
+        if not isinstance(spec, StructConstructorSpec):
+            return spec
+        return dataclasses.replace(spec, fields=tuple(_one_default(f) for f in spec.fields))
+
+    return registry
 
 
 def _print_listing(prog: str, entries: dict, summaries: dict) -> None:
@@ -151,7 +207,8 @@ def dispatch(argv: list[str]) -> int:
         prog = f"{prog} {name}"
     import tyro
 
-    cfg = tyro.cli(node.config(), args=rest, prog=prog, description=node.summary)
+    cfg = tyro.cli(node.config(), args=rest, prog=prog, description=node.summary,
+                   config=(tyro.conf.DisallowNone,), registry=help_registry())
     try:
         result = node.handler()(cfg)
     except ValueError as e:

@@ -54,7 +54,7 @@ from pglab.results.aggregate import (
 from pglab.results.curves import load_eval, plot_learning_curves
 
 __all__ = ["PLAN_KEYS", "RUN_KEYS", "ReportDocument", "RunRecord", "load_plan", "load_runs",
-           "write_report", "report_command"]
+           "never_updated", "write_report", "report_command"]
 
 PLAN_KEYS = ("name", "kind", "scale", "created", "steps", "eval_every", "eval_episodes",
              "seeds", "envs", "configs", "runs")
@@ -170,6 +170,39 @@ def load_runs(sweep_dir: str | os.PathLike, plan: dict) -> list[RunRecord]:
         status = "complete" if (d / "done.json").is_file() else "partial"
         records.append(RunRecord(**common, status=status, steps=steps, returns=returns))
     return records
+
+
+def never_updated(runs: Sequence[RunRecord]) -> dict[str, str]:
+    """{run id: why it never updated} for the runs whose config.json says their random
+    warm-up covers their budget (`pglab.settings.idle_warmup`); a run without a readable
+    config.json is not judged."""
+    from pglab.settings import idle_warmup
+
+    out = {}
+    for r in runs:
+        try:
+            cfg = json.loads((r.run_dir / "config.json").read_text(encoding="utf-8"))
+            reason = idle_warmup({**cfg["loop"], "steps": cfg["steps"]})
+        except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError):
+            continue
+        if reason is not None:
+            out[r.id] = f"never updated: {reason}"
+    return out
+
+
+def _never_updated_warning(idle: dict[str, str], runs: Sequence[RunRecord],
+                           envs: list[str]) -> str:
+    where: dict[str, list[str]] = {}  # configuration -> its tasks with such runs
+    for r in runs:
+        if r.id in idle and r.env not in where.setdefault(r.config, []):
+            where[r.config].append(r.env)
+    who = "; ".join(f"{c} on {'every task' if len(e) == len(envs) else ', '.join(e)}"
+                    for c, e in where.items())
+    reasons = sorted(set(idle.values()))
+    return (f"Warning: {len(idle)} run{'s' if len(idle) != 1 else ''} never updated "
+            f"({who}): {'; '.join(r.removeprefix('never updated: ') for r in reasons)}. "
+            f"Their curves and scores are those of the initial policy; the runs table says "
+            f"so in its column `problem`.")
 
 
 # --------------------------------------------------------------------------- scoring
@@ -476,6 +509,9 @@ def _header(doc: ReportDocument, sw: _Sweep, last_k: int, smoothing: int):
         doc.text(f"Warning: {n['partial']} partial run{'s are' if n['partial'] != 1 else ' is'} "
                  f"included with the evaluations it has, so its final score comes from "
                  f"earlier in training; the tables count such runs in the column `partial`.")
+    idle = never_updated(sw.runs)
+    if idle:
+        doc.text(_never_updated_warning(idle, sw.runs, sw.envs))
     doc.text("Configurations:")
     doc.table("configs", ["config", "algo", "preset", "grid_keys", "grid_points", "summary"],
               [{"config": c, "algo": cfg["algo"], "preset": cfg.get("preset"),
@@ -498,7 +534,7 @@ def _header(doc: ReportDocument, sw: _Sweep, last_k: int, smoothing: int):
                          "last_step": None if r.steps is None else float(r.steps[-1]),
                          "final_score": None if r.returns is None
                          else final_score(r.returns, last_k),
-                         "problem": r.problem or None})
+                         "problem": r.problem or idle.get(r.id) or None})
     doc.table("runs", ["id", "config", "env", "grid_name", "seed", "status", "evaluations",
                        "last_step", "final_score", "problem"], run_rows, show=False)
 

@@ -43,26 +43,59 @@ def default_out(name: str, scale: float) -> Path:
 
 
 def plan_lines(plan, backend: str, workers: int, max_lanes: int | None = None) -> list[str]:
+    """The plan as `pglab sweep` prints it: the envs, each configuration's grid and runs, a
+    warning for runs that would never update (`pglab.settings.idle_warmup`), the cost."""
     from pglab.runner.backends import default_max_lanes
     from pglab.runner.plan import estimate_seconds
 
     lanes = default_max_lanes(backend) if max_lanes is None else max_lanes
     sw = plan.sweep
+    n_envs, n_seeds = len(sw.envs), len(sw.seeds)
     lines = [f"sweep {sw.name!r} (scale {plan.scale:g}) → {plan.out}",
-             f"  {len(sw.configs)} configurations × {len(sw.envs)} envs, seeds "
-             f"{', '.join(map(str, sw.seeds))}; {sw.steps:,} steps per run, evaluation every "
-             f"{sw.eval_every:,} steps over {sw.eval_episodes} episodes"]
+             f"  {len(sw.configs)} configurations × {n_envs} env{'s' * (n_envs != 1)} "
+             f"({', '.join(sw.envs)}), seeds {', '.join(map(str, sw.seeds))}; "
+             f"{sw.steps:,} steps per run, evaluation every {sw.eval_every:,} steps over "
+             f"{sw.eval_episodes} episodes"]
     for c in sw.configs:
-        n = sum(1 for g in plan.groups if g.config == c.name) // len(sw.envs)
+        groups = [g for g in plan.groups if g.config == c.name]
+        n = len(groups) // n_envs
+        runs = sum(len(g.spec.seeds) for g in groups)
         grid = ", ".join(f"{k} ∈ {list(v)}" for k, v in c.grid.items()) or "no grid"
         lines.append(f"  {c.name}: {c.algo}{' preset ' + c.preset if c.preset else ''}, "
-                     f"{n} grid point{'s' * (n != 1)} ({grid})")
+                     f"{n} grid point{'s' * (n != 1)} ({grid}) × {n_envs} "
+                     f"env{'s' * (n_envs != 1)} × {n_seeds} seed{'s' * (n_seeds != 1)} = "
+                     f"{runs:,} run{'s' * (runs != 1)}")
+    lines += idle_warmup_lines(plan)
     workers_eff = 1 if backend == "local" else workers
     est = estimate_seconds(plan, workers=workers_eff, per_seed=lanes == 1, max_lanes=lanes)
     when = f"{est / 3600:.1f} h" if est >= 3600 else f"{est / 60:.0f} min"
     lines.append(f"  {plan.n_runs} runs, {plan.env_steps:,} env steps; estimated "
                  f"{when} on this machine with the {backend} backend"
                  + (f" ({workers} workers)" if backend != "local" else ""))
+    return lines
+
+
+def idle_warmup_lines(plan) -> list[str]:
+    """One warning per reason a group of the plan's runs would never update, naming the
+    configurations and envs it holds for (the envs as "every env" where it is all of them)."""
+    from pglab.settings import idle_warmup
+
+    # reason -> configuration -> (envs in plan order, runs)
+    idle: dict[str, dict[str, tuple[list[str], int]]] = {}
+    for g in plan.groups:
+        reason = idle_warmup(g.spec.loop)
+        if reason is None:
+            continue
+        envs, runs = idle.setdefault(reason, {}).get(g.config, ([], 0))
+        idle[reason][g.config] = (envs + [g.env] * (g.env not in envs),
+                                  runs + len(g.spec.seeds))
+    lines = []
+    for reason, configs in idle.items():
+        who = []
+        for config, (envs, runs) in configs.items():
+            where = "every env" if len(envs) == len(plan.sweep.envs) else ", ".join(envs)
+            who.append(f"{config} on {where} ({runs:,} run{'s' * (runs != 1)})")
+        lines.append(f"  warning: {'; '.join(who)}: {reason}")
     return lines
 
 
