@@ -368,3 +368,4 @@ def evaluate(policy: Policy | Callable[[np.ndarray], Any], env: str | Any, episo
             env.close()
     return {"mean": float(np.mean(returns)), "std": float(np.std(returns)),
             "lengths": lengths, "returns": returns, "episodes": episodes}
+
