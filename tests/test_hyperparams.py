@@ -209,3 +209,13 @@ def test_the_files_are_package_data():
                if p.name.endswith(".yml")}
     assert shipped == set(FILES.values())
     assert all(any(Path(name).match(p) for p in patterns) for name in shipped)
+
+
+def test_the_readme_table_lists_exactly_the_tuned_tasks():
+    text = (ROOT / "README.md").read_text()
+    section = text[text.index("### Tuned settings per task"):]
+    for algo in tuned_algorithms():
+        row = re.search(rf"^\| `{algo}` \| (.*) \|$", section, re.M).group(1)
+        names = [re.sub(r" \(.*\)$", "", n.strip()) for n in re.split(r"[,;]", row)]
+        listed = {n if "-v" in n else f"{n}-v5" for n in names}
+        assert listed == set(tuned_envs(algo)), algo
