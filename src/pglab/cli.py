@@ -86,6 +86,18 @@ def _report() -> tuple[Callable[[], type], Callable[[], Callable]]:
     return config, handler
 
 
+def _export() -> tuple[Callable[[], type], Callable[[], Callable]]:
+    def config():
+        from pglab import export
+        return export.Export
+
+    def handler():
+        from pglab import export
+        return export.export
+
+    return config, handler
+
+
 TREE: dict[str, dict[str, Command] | Command] = {
     "train": Command("Train a deep agent (see --algo in its --help) on a gymnasium env, one "
                      "or several seeds.", *_training("train")),
@@ -95,6 +107,8 @@ TREE: dict[str, dict[str, Command] | Command] = {
                       "intervals (report.md and report.html).", *_report()),
     "eval": Command("Evaluate a run directory's newest checkpoint (optionally record a video).",
                     *_training("eval")),
+    "export": Command("Write a run directory's policy as a portable file: npz (numpy only), "
+                      "jax.export or ONNX.", *_export()),
     "theory": {
         "run": Command("Run one tabular method on a finite MDP (exact or sampled gradients).",
                        *_theory("run")),
