@@ -29,3 +29,10 @@ __all__ += ["PolicySpec", "make_vec_env", "policy_spec", "true_next_obs"]
 # pglab/LQR-v0 (a linear-quadratic regulator), pglab/TwoState-v0 and pglab/FiniteMDP-v0 (a
 # pglab.theory FiniteMDP as an env).
 from pglab.envs import finite, lqr  # noqa: F401
+
+# JAX-native (functional) envs, named jax:<id>: make_env gives their host view,
+# make_functional_env the functional env itself (pglab.envs.functional).
+from pglab.envs.functional import FunctionalEnv, list_jax_env_ids  # noqa: E402
+from pglab.envs.make import make_functional_env  # noqa: E402
+
+__all__ += ["FunctionalEnv", "list_jax_env_ids", "make_functional_env"]

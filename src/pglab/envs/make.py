@@ -34,8 +34,18 @@ from gymnasium import spaces
 from gymnasium.wrappers import NormalizeObservation, RecordEpisodeStatistics, TimeLimit
 from gymnasium.wrappers.vector import NormalizeObservation as VectorNormalizeObservation
 
-__all__ = ["EnvSpec", "continuous_spec", "list_env_ids", "make_env", "obs_normalization_state",
-           "set_obs_normalization_state"]
+from pglab.envs.functional import (
+    BRAX_PREFIX,
+    JAX_PREFIX,
+    FunctionalEnv,
+    brax_unavailable_message,
+    functional_env,
+    functional_twin_specs,
+    jax_env_spec,
+)
+
+__all__ = ["EnvSpec", "continuous_spec", "list_env_ids", "make_env", "make_functional_env",
+           "obs_normalization_state", "set_obs_normalization_state"]
 
 # gymnasium's own env families and the pip extra that brings each one's dependencies.
 _EXTRAS = {"mujoco": "mujoco", "box2d": "box2d", "classic_control": "classic-control",
@@ -72,7 +82,10 @@ def make_env(env_id: str, seed: int | None = None, *, normalize_obs: bool = Fals
     behind the caller's back). Nothing global is seeded.
 
     Args:
-        env_id: A registered id such as ``"HalfCheetah-v5"``; see :func:`list_env_ids`.
+        env_id: A registered id such as ``"HalfCheetah-v5"``; see :func:`list_env_ids`. A
+            ``jax:`` id (``"jax:phys2d/CartPole-v1"``, ``"jax:pglab/LQR-v0"``; see
+            `pglab.envs.functional.list_jax_env_ids`) makes a JAX-native env's host view,
+            `pglab.envs.functional.FunctionalHostEnv`, in the same wrappers.
         seed: Non-negative seed for the spaces' samplers, or None to leave them unseeded.
         normalize_obs: Apply ``gymnasium.wrappers.NormalizeObservation`` (running mean and
             variance, updated on every reset and step until frozen).
@@ -100,8 +113,10 @@ def make_env(env_id: str, seed: int | None = None, *, normalize_obs: bool = Fals
             or not isinstance(max_episode_steps, (int, np.integer)) or max_episode_steps < 1):
         raise ValueError(f"max_episode_steps must be None (keep the registered limit) or a "
                          f"positive integer, got {max_episode_steps!r}.")
+    # gymnasium reads "jax:X" as "import the module jax, then make X": jax: ids go by spec.
+    target = _jax_spec(env_id) if env_id.startswith((JAX_PREFIX, BRAX_PREFIX)) else env_id
     try:
-        env = gymnasium.make(env_id,
+        env = gymnasium.make(target,
                              max_episode_steps=None if max_episode_steps is None
                              else int(max_episode_steps),
                              # Only when set: envs without a render_mode argument exist.
@@ -149,24 +164,66 @@ def _quoted(ids: list[str]) -> str:
     return q[0] if len(q) == 1 else ", ".join(q[:-1]) + " or " + q[-1]
 
 
-def _unknown_id_message(env_id: str) -> str:
-    """Message for an id gymnasium does not know: other versions first, then close ids."""
+def _unknown_id_message(env_id: str, registry: Any = None, prefix: str = "",
+                        lister: str = "pglab.envs.list_env_ids()") -> str:
+    """Message for an id gymnasium does not know: other versions first, then close ids.
+
+    ``registry`` (default gymnasium's) maps ids to specs; ``prefix`` is put before the ids
+    it suggests (``"jax:"``, whose ids are the registered ids of their twins with it);
+    ``lister`` is the call that lists the known ids.
+    """
+    registry = gymnasium.registry if registry is None else registry
     namespace, name = _parse_id(env_id)
     key = ((namespace or "").lower(), name.lower())
-    versions = sorted((s for s in gymnasium.registry.values()
+    versions = sorted((s for s in registry.values()
                        if ((s.namespace or "").lower(), s.name.lower()) == key),
                       key=lambda s: (s.version is not None, s.version or 0))
     if versions:
-        ids = [s.id for s in versions]
+        ids = [prefix + s.id for s in versions]
         family = f"{versions[-1].namespace}/{versions[-1].name}" if versions[-1].namespace \
             else versions[-1].name
-        return (f"unknown environment id {env_id!r}: {family!r} is registered only "
+        return (f"unknown environment id {env_id!r}: {prefix + family!r} is registered only "
                 f"as {_quoted(ids)}; did you mean {ids[-1]!r} (the newest)?")
-    by_lower = {k.lower(): k for k in gymnasium.registry}
-    close = difflib.get_close_matches(env_id.lower(), list(by_lower), n=3, cutoff=0.6)
-    hint = (f"did you mean {_quoted([by_lower[c] for c in close])}?" if close else
-            "pglab.envs.list_env_ids() lists the registered ids.")
+    by_lower = {k.lower(): k for k in registry}
+    close = difflib.get_close_matches(env_id.lower().removeprefix(prefix), list(by_lower), n=3,
+                                      cutoff=0.6)
+    hint = (f"did you mean {_quoted([prefix + by_lower[c] for c in close])}?" if close else
+            f"{lister} lists the registered ids.")
     return f"unknown environment id {env_id!r}; {hint}"
+
+
+def _jax_spec(env_id: str) -> gymnasium.envs.registration.EnvSpec:
+    """The host env's spec of a ``jax:`` id; ValueError for an unknown one or a ``brax:`` id."""
+    if env_id.startswith(BRAX_PREFIX):
+        raise ValueError(brax_unavailable_message(env_id))
+    spec = jax_env_spec(env_id)
+    if spec is None:
+        raise ValueError(_unknown_id_message(env_id, functional_twin_specs(), JAX_PREFIX,
+                                             "pglab.envs.list_jax_env_ids()"))
+    return spec
+
+
+def make_functional_env(env_id: str, **kwargs: Any) -> FunctionalEnv:
+    """The functional env of a ``jax:`` id, for a loop that compiles env and agent together.
+
+    Args:
+        env_id: A ``jax:`` id, e.g. ``"jax:phys2d/CartPole-v1"``; see
+            `pglab.envs.functional.list_jax_env_ids`.
+        **kwargs: Passed to the env's constructor (those of its numpy twin for pglab's).
+
+    Returns:
+        The `pglab.envs.functional.FunctionalEnv`: the env and its episode length.
+
+    Raises:
+        ValueError: If the id is not a ``jax:`` id (the message suggests close ones), is a
+            ``brax:`` id, or an argument is out of range.
+    """
+    if not isinstance(env_id, str) or not env_id.startswith((JAX_PREFIX, BRAX_PREFIX)):
+        raise ValueError(f"make_functional_env needs a 'jax:' id such as "
+                         f"'jax:phys2d/CartPole-v1', got {env_id!r}; "
+                         f"pglab.envs.list_jax_env_ids() lists them.")
+    _jax_spec(env_id)
+    return functional_env(env_id, **kwargs)
 
 
 def _missing_dependency_message(env_id: str, exc: BaseException) -> str:
