@@ -17,6 +17,7 @@ so a second invocation only prints the table.
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import shlex
 import subprocess
@@ -49,14 +50,17 @@ def main() -> None:
             subprocess.run([sys.executable, "-m", "pglab.cli", *cmd[1:]], check=True)
             done = [json.loads((out / f"seed={s}" / "done.json").read_text()) for s in SEEDS]
             finals = np.array([d["final_return_mean"] for d in done])
-            rows.append((env, label, done[0]["step"], finals,
+            curves = np.array([[float(r["return_mean"]) for r in csv.DictReader(
+                (out / f"seed={s}" / "eval.csv").open())] for s in SEEDS])
+            rows.append((env, label, done[0]["step"], finals, curves.mean(axis=0),
                          max(d["wall_time"] for d in done)))
     print("\n| task | settings | env steps | final eval return, mean ± std (3 seeds) | "
-          "seeds 0, 1, 2 | wall time |")
-    print("|---|---|---|---|---|---|")
-    for env, label, step, finals, wall in rows:
+          "seeds 0, 1, 2 | mean eval return at 0, ¼, ½, ¾ of the budget | wall time |")
+    print("|---|---|---|---|---|---|---|")
+    for env, label, step, finals, curve, wall in rows:
         print(f"| {env} | {label} | {step:,} | {finals.mean():.1f} ± {finals.std():.1f} | "
-              f"{', '.join(f'{f:.1f}' for f in finals)} | {wall / 60:.1f} min |")
+              f"{', '.join(f'{f:.1f}' for f in finals)} | "
+              f"{', '.join(f'{c:.1f}' for c in curve[:-1])} | {wall / 60:.1f} min |")
 
 
 if __name__ == "__main__":
