@@ -132,6 +132,22 @@ def test_two_state_host_env_equals_the_numpy_env_for_a_whole_episode():
     assert len(episode) == 689 and episode[-1][3]  # truncated at the horizon
 
 
+def test_vector_envs_of_jax_ids_are_their_host_envs():
+    """The on-policy loop's `make_vec_env`: gymnasium alone would read ``jax:X`` as "import
+    jax, make X" and give pglab's ids their numpy twins."""
+    from pglab.envs.functional import FunctionalHostEnv
+    from pglab.envs.vector import make_vec_env
+
+    vec = make_vec_env("jax:pglab/TwoState-v0", 2)
+    try:
+        assert all(isinstance(e.unwrapped, FunctionalHostEnv) for e in vec.envs)
+        obs, _ = vec.reset(seed=1)
+        np_obs, _ = make_env("pglab/TwoState-v0").reset(seed=1)
+        assert obs.shape == (2,) and obs[0] == np_obs
+    finally:
+        vec.close()
+
+
 def test_host_env_draws_the_keys_of_gymnasiums_functional_jax_env():
     mdp = random_mdp(2, 2)  # stochastic, so every step's key shows
     ours = make_env("jax:pglab/FiniteMDP-v0", mdp=mdp)

@@ -23,6 +23,7 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode
 from gymnasium.wrappers import FlattenObservation
 
+from pglab.envs.functional import JAX_PREFIX, jax_env_spec
 from pglab.envs.make import env_name, check_flat_observations, make_env
 
 __all__ = ["PolicySpec", "make_vec_env", "one_hot_observations", "policy_spec", "true_next_obs",
@@ -103,7 +104,9 @@ def make_vec_env(env_id: str, n_envs: int, *, vectorization: str = "sync",
         # starts clean interpreters (slower to start, safe).
         vector_kwargs["context"] = "spawn"
     wrappers = [FlattenObservation] if one_hot else None
-    return gymnasium.make_vec(env_id, int(n_envs), vectorization_mode=vectorization,
+    # gymnasium reads "jax:X" as "import jax, then make X": a jax: id goes by its spec.
+    target = jax_env_spec(env_id) if env_id.startswith(JAX_PREFIX) else env_id
+    return gymnasium.make_vec(target, int(n_envs), vectorization_mode=vectorization,
                               vector_kwargs=vector_kwargs, wrappers=wrappers, **extra, **kwargs)
 
 
