@@ -39,9 +39,10 @@ __all__ = ["Export", "FORMATS", "export", "export_policy", "portable_policy",
 FORMATS = ("npz", "jax", "onnx")
 FormatName = Literal[FORMATS]  # type: ignore[valid-type]
 
-# How far a jax/ONNX file (float32 throughout) may be from load_policy's actions; the npz
-# file runs load_policy's own arithmetic and is held to 1e-6.
-_TOLERANCE = {"npz": 1e-6, "jax": 1e-5, "onnx": 1e-5}
+# How far (relative and absolute) an exported file's actions may be from load_policy's
+# before export refuses to write it: a bug is far larger; float32 kernels that sum in
+# another order are ~1e-6 apart on a trained (400, 300) actor.
+_TOLERANCE = 1e-5
 _CHECK_OBSERVATIONS = 16
 
 
@@ -232,15 +233,15 @@ def check_observations(policy: NumpyPolicy, n: int = _CHECK_OBSERVATIONS,
 def check_against(reference: Callable[[np.ndarray], np.ndarray], policy: Any, fmt: str,
                   call: Callable[[np.ndarray], np.ndarray] | None = None) -> None:
     """Raise ValueError unless ``call`` (default: ``policy``) gives ``reference``'s actions on
-    `check_observations` within the format's tolerance (indices exactly)."""
+    `check_observations` within 1e-5 (indices exactly); ``fmt`` names the format."""
     obs = check_observations(policy)
     want = np.asarray(reference(obs))
     got = np.asarray((call or policy)(obs))
     if policy.discrete:
         ok = got.shape == want.shape and np.array_equal(got.astype(np.int64), want)
     else:
-        ok = got.shape == want.shape and np.allclose(got, want, rtol=0,
-                                                     atol=_TOLERANCE[fmt])
+        ok = got.shape == want.shape and np.allclose(got, want, rtol=_TOLERANCE,
+                                                     atol=_TOLERANCE)
     if not ok:
         worst = np.max(np.abs(got.astype(np.float64) - want)) if got.shape == want.shape \
             else f"shape {got.shape} vs {want.shape}"

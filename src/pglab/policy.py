@@ -30,7 +30,9 @@ the loops step their envs: ``clip`` to the box (on-policy Gaussian), ``rescale``
 [-1, 1] to the box (off-policy actors), ``index`` for Discrete actions.
 
 The forward pass is written once over an array namespace ``xp``: `NumpyPolicy` runs it
-with numpy, and `pglab.export` traces it with ``jax.numpy`` for the JAX and ONNX formats.
+with numpy (the network in float64 on the stored float32 weights, the normaliser as
+`load_policy` does), and `pglab.export` traces it with ``jax.numpy`` in float32 for the
+JAX and ONNX formats.
 This module imports numpy only (no JAX, no gymnasium), so a deployed policy needs neither.
 """
 
@@ -58,6 +60,7 @@ ACTION_MAPS = {"gaussian": "clip", "categorical": "index", "deterministic": "res
 _OBS_EPS = 1e-8
 _LAYER_NORM_EPS = 1e-6
 _GELU_C = math.sqrt(2.0 / math.pi)
+_NETWORK_ARRAYS = ("dense_", "layer_norm_")
 
 
 def activation(xp: Any, name: str, x: Any) -> Any:
@@ -102,9 +105,11 @@ def _observations(xp: Any, meta: Mapping, arrays: Mapping[str, Any], obs: Any) -
 
 def _network(xp: Any, meta: Mapping, arrays: Mapping[str, Any], x: Any) -> Any:
     """The actor's noiseless output: a continuous action in the network's units [B, a]
-    (the Gaussian's mean, or tanh(·) ∈ [-1, 1]) or an action index [B]."""
+    (the Gaussian's mean, or tanh(·) ∈ [-1, 1]) or an action index [B]. It computes in the
+    dtype of the weights ``arrays`` holds."""
     net = meta["network"]
     n_hidden = len(net["hidden"])
+    x = x.astype(arrays["dense_0.kernel"].dtype)
     for i in range(n_hidden + 1):
         x = x @ arrays[f"dense_{i}.kernel"] + arrays[f"dense_{i}.bias"]
         if i == n_hidden:
@@ -215,6 +220,12 @@ class NumpyPolicy:
         check_metadata(metadata, arrays, source)
         self.metadata = dict(metadata)
         self.arrays = arrays
+        # The network runs in float64 on the float32 weights, so what is left of the
+        # difference to load_policy is XLA's own float32 rounding (numpy's float32 matmuls
+        # sum in another order: up to 3.5e-6 from load_policy on a trained (400, 300) TD3
+        # actor, 1.3e-6 in float64).
+        self._compute = {k: v.astype(np.float64) if k.startswith(_NETWORK_ARRAYS) else v
+                         for k, v in arrays.items()}
         self.algo, self.env_id = metadata["algo"], metadata["env_id"]
         self.step = int(metadata["step"])
         self.discrete = bool(metadata["discrete"])
@@ -262,7 +273,7 @@ class NumpyPolicy:
             if batch.ndim != 2 or batch.shape[1] != self.obs_dim:
                 raise ValueError(f"observations must be [{self.obs_dim}] or "
                                  f"[B, {self.obs_dim}], got shape {x.shape}")
-        out = forward(np, self.metadata, self.arrays, batch)
+        out = forward(np, self.metadata, self._compute, batch)
         return out[0] if single else out
 
     def predict(self, observation: Any, state: Any = None, episode_start: Any = None,
