@@ -9,7 +9,7 @@ the actor's noiseless action, the map to the env's action space — and takes a 
 observations ``[b, o]`` (indices ``[b]`` for a Discrete observation space):
 
 * ``npz``: `pglab.policy.NumpyPolicy`'s file (arrays and JSON metadata, no pickle); it runs
-  with numpy alone, in float64 where `load_policy` does.
+  with numpy alone, normalising as `load_policy` does and running the network in float64.
 * ``jax``: ``jax.export``'s serialised StableHLO of the same forward pass (traced from
   `pglab.policy.forward` with jax.numpy, in float32), for CPU and CUDA, with a symbolic
   batch size: ``jax.export.deserialize(data).call(obs)``. Actions are float32, indices int32.
@@ -34,7 +34,8 @@ from pglab.io import atomic_write
 from pglab.policy import ACTION_MAPS, FORMAT, VERSION, NumpyPolicy
 
 __all__ = ["Export", "FORMATS", "export", "export_policy", "portable_policy",
-           "jax_function", "jax_artifact", "onnx_model", "require_onnx", "check_against"]
+           "jax_function", "jax_artifact", "run_jax_artifact", "onnx_model", "run_onnx_model",
+           "require_onnx", "check_against", "check_observations"]
 
 FORMATS = ("npz", "jax", "onnx")
 FormatName = Literal[FORMATS]  # type: ignore[valid-type]

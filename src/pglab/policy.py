@@ -22,6 +22,10 @@ network's output to the env's action space. It is an ``.npz`` without pickled ob
                 "observation": {"one_hot": null | [n, start], "dtype", "normalize", "clip"},
                 "action": {"map": "clip" | "rescale" | "index", "dtype"}}
 
+``observation.dtype`` is what raw observations become before the normaliser (float32 for
+on-policy runs, float64 off-policy, as each loop feeds its normaliser), ``clip`` its
+bound (null: unclipped); ``action.dtype`` is the env's action dtype (int64 indices).
+
 Heads (the noiseless action of each actor of `pglab.networks`): ``gaussian`` — the mean of
 the on-policy Gaussian (its log σ is not stored); ``categorical`` — the argmax of the
 logits; ``deterministic`` — tanh of the output (DDPG/TD3/TD3-ALD); ``squashed_gaussian`` —
@@ -32,8 +36,7 @@ the loops step their envs: ``clip`` to the box (on-policy Gaussian), ``rescale``
 The forward pass is written once over an array namespace ``xp``: `NumpyPolicy` runs it
 with numpy (the network in float64 on the stored float32 weights, the normaliser as
 `load_policy` does), and `pglab.export` traces it with ``jax.numpy`` in float32 for the
-JAX and ONNX formats.
-This module imports numpy only (no JAX, no gymnasium), so a deployed policy needs neither.
+JAX and ONNX formats. This module imports numpy only (no JAX, no gymnasium), so a deployed policy needs neither.
 """
 
 from __future__ import annotations
