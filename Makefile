@@ -19,7 +19,7 @@ demo: $(STAMP)
 	$(BIN)/pglab demo --out demo-output
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -n 2 -q
+	$(BIN)/python -m pytest -n 2 -q --durations=30
 
 benchmark: $(STAMP)
 	$(BIN)/python benchmarks/theory_speed.py
