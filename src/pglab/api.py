@@ -19,6 +19,7 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 
 import numpy as np
 
+from pglab.policy import DeterministicPredict
 from pglab.training.run import Run
 
 __all__ = ["ConfigError", "Run", "Policy", "train", "load_policy", "evaluate",
@@ -134,7 +135,7 @@ def train(algo: str, env: str, *, out: str | Path, steps: int | None = None,
 # --------------------------------------------------------------------------- policies
 
 
-class Policy:
+class Policy(DeterministicPredict):
     """A trained policy: the run's noiseless actor with its observation normalisation and
     action rescaling, exactly as evaluation applies them.
 
@@ -163,17 +164,6 @@ class Policy:
             batch = np.atleast_2d(x)
         out = self._post(self._act(self._pre(batch)))
         return out[0] if single else out
-
-    def predict(self, observation: Any, state: Any = None, episode_start: Any = None,
-                deterministic: bool = True) -> tuple[np.ndarray, None]:
-        """Stable-Baselines3's signature: ``(action, None)``. pglab policies are
-        feed-forward and deterministic here, so ``state`` and ``episode_start`` are unused
-        and ``deterministic=False`` is refused rather than silently ignored."""
-        del state, episode_start
-        if not deterministic:
-            raise ValueError("pglab policies act deterministically (the noiseless "
-                             "evaluation policy); call predict(obs, deterministic=True)")
-        return self(observation), None
 
     def __repr__(self) -> str:
         return f"Policy({self.algo} on {self.env_id}, {self.run_dir} @ step {self.step})"

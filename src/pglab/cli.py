@@ -26,6 +26,17 @@ class Command:
     handler: Callable[[], Callable]
 
 
+def _lazy(module: str, config: str, handler: str
+          ) -> tuple[Callable[[], type], Callable[[], Callable]]:
+    """A command's config class and handler, ``module.config`` and ``module.handler``,
+    imported only when the command runs (or prints its --help)."""
+    def load(name: str) -> Any:
+        from importlib import import_module
+        return getattr(import_module(module), name)
+
+    return (lambda: load(config)), (lambda: load(handler))
+
+
 def _theory(name: str) -> tuple[Callable[[], type], Callable[[], Callable]]:
     def config():
         from pglab.theory import commands
@@ -38,77 +49,17 @@ def _theory(name: str) -> tuple[Callable[[], type], Callable[[], Callable]]:
     return config, handler
 
 
-def _demo() -> tuple[Callable[[], type], Callable[[], Callable]]:
-    def config():
-        from pglab import demo
-        return demo.Demo
-
-    def handler():
-        from pglab import demo
-        return demo.main
-
-    return config, handler
-
-
-def _training(name: str) -> tuple[Callable[[], type], Callable[[], Callable]]:
-    def config():
-        from pglab.training import commands
-        return {"train": commands.Train, "eval": commands.Eval}[name]
-
-    def handler():
-        from pglab.training import commands
-        return {"train": commands.train, "eval": commands.evaluate_run}[name]
-
-    return config, handler
-
-
-def _sweep() -> tuple[Callable[[], type], Callable[[], Callable]]:
-    def config():
-        from pglab.runner import commands
-        return commands.Sweep
-
-    def handler():
-        from pglab.runner import commands
-        return commands.sweep
-
-    return config, handler
-
-
-def _report() -> tuple[Callable[[], type], Callable[[], Callable]]:
-    def config():
-        from pglab.results import commands
-        return commands.Report
-
-    def handler():
-        from pglab.results import commands
-        return commands.report
-
-    return config, handler
-
-
-def _export() -> tuple[Callable[[], type], Callable[[], Callable]]:
-    def config():
-        from pglab import export
-        return export.Export
-
-    def handler():
-        from pglab import export
-        return export.export
-
-    return config, handler
-
-
 TREE: dict[str, dict[str, Command] | Command] = {
     "train": Command("Train a deep agent (see --algo in its --help) on a gymnasium env, one "
-                     "or several seeds.", *_training("train")),
+                     "or several seeds.", *_lazy("pglab.training.commands", "Train", "train")),
     "sweep": Command("Run a sweep spec (configurations × envs × grids × seeds) on a backend.",
-                     *_sweep()),
+                     *_lazy("pglab.runner.commands", "Sweep", "sweep")),
     "report": Command("Report of a sweep directory: curves, tables, sensitivity, IQM "
-                      "intervals (report.md and report.html).", *_report()),
+                      "intervals (report.md and report.html).", *_lazy("pglab.results.commands", "Report", "report")),
     "eval": Command("Evaluate a run directory's newest checkpoint (optionally record a video).",
-                    *_training("eval")),
+                    *_lazy("pglab.training.commands", "Eval", "evaluate_run")),
     "export": Command("Write a run directory's policy as a portable file: npz (numpy only), "
-                      "jax.export or ONNX.", *_export()),
+                      "jax.export or ONNX.", *_lazy("pglab.export", "Export", "export")),
     "theory": {
         "run": Command("Run one tabular method on a finite MDP (exact or sampled gradients).",
                        *_theory("run")),
@@ -124,7 +75,7 @@ TREE: dict[str, dict[str, Command] | Command] = {
     "demo": Command("A tour in about four minutes: the theory lab's exact methods vs their "
                     "bounds and the hard instance, natural gradients on the LQR, TD3 vs "
                     "TD3-ALD and PPO vs TRPO; plots and report.md under demo-output/.",
-                    *_demo()),
+                    *_lazy("pglab.demo", "Demo", "main")),
 }
 
 GROUP_SUMMARIES = {"theory": "The exact theory lab on finite MDPs, the LQR and the hard "

@@ -208,7 +208,23 @@ def check_metadata(meta: Mapping, arrays: Mapping[str, np.ndarray], source: str)
         fail(f"unexpected arrays {', '.join(extra)}")
 
 
-class NumpyPolicy:
+class DeterministicPredict:
+    """Stable-Baselines3's ``predict`` for a policy callable on observations; shared by
+    `NumpyPolicy` and `pglab.Policy`."""
+
+    def predict(self, observation: Any, state: Any = None, episode_start: Any = None,
+                deterministic: bool = True) -> tuple[np.ndarray, None]:
+        """``(action, None)``. pglab policies are feed-forward and deterministic here, so
+        ``state`` and ``episode_start`` are unused and ``deterministic=False`` is refused
+        rather than silently ignored."""
+        del state, episode_start
+        if not deterministic:
+            raise ValueError("pglab policies act deterministically (the noiseless "
+                             "evaluation policy); call predict(obs, deterministic=True)")
+        return self(observation), None
+
+
+class NumpyPolicy(DeterministicPredict):
     """A trained policy that needs numpy only: `pglab.load_policy`'s noiseless action
     (observation normalisation, actor, action map) from a policy file.
 
@@ -260,9 +276,8 @@ class NumpyPolicy:
 
     def save(self, path: str | Path) -> Path:
         """Write the policy file to ``path`` (exactly that name: no suffix is added)."""
-        path = Path(path)
-        path.write_bytes(self.to_bytes())
-        return path
+        from pglab.io import atomic_write   # numpy-free, like this module
+        return atomic_write(path, self.to_bytes())
 
     def __call__(self, obs: Any) -> np.ndarray:
         if self.metadata["observation"]["one_hot"] is not None:
@@ -278,15 +293,6 @@ class NumpyPolicy:
                                  f"[B, {self.obs_dim}], got shape {x.shape}")
         out = forward(np, self.metadata, self._compute, batch)
         return out[0] if single else out
-
-    def predict(self, observation: Any, state: Any = None, episode_start: Any = None,
-                deterministic: bool = True) -> tuple[np.ndarray, None]:
-        """Stable-Baselines3's signature, as `pglab.Policy.predict`: ``(action, None)``."""
-        del state, episode_start
-        if not deterministic:
-            raise ValueError("pglab policies act deterministically (the noiseless "
-                             "evaluation policy); call predict(obs, deterministic=True)")
-        return self(observation), None
 
     def __repr__(self) -> str:
         return f"NumpyPolicy({self.algo} on {self.env_id} @ step {self.step})"
