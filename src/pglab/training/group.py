@@ -269,8 +269,15 @@ class RunGroup:
 
     def evaluate(self, step: int, act: Callable, states: Any) -> None:
         """Evaluate every lane (`pglab.training.evaluation`) and write its eval.csv row."""
-        results = evaluate(act, states, self.lanes, self.protocol.eval_episodes,
-                           self.protocol.eval_seed_offset)
+        self.write_evaluations(step, evaluate(act, states, self.lanes,
+                                              self.protocol.eval_episodes,
+                                              self.protocol.eval_seed_offset))
+
+    def write_evaluations(self, step: int, results: Sequence[tuple[float, float, float]]
+                          ) -> None:
+        """Write each live lane's eval.csv row of ``results`` (per lane: return mean, return
+        std, episode length mean), to its callbacks and TensorBoard; for a loop that
+        evaluates by other means than `pglab.training.evaluation` (the compiled loop)."""
         for i, (lane, w, (mean, std, length)) in enumerate(zip(self.lanes, self.writers,
                                                                 results)):
             if not self.stops.live(i, step):
