@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test benchmark bench-peers benchmark-offpolicy benchmark-onpolicy benchmark-sweeps benchmark-crash clean
+.PHONY: demo test docs benchmark bench-peers benchmark-offpolicy benchmark-onpolicy benchmark-sweeps benchmark-crash clean
 
 $(BIN)/python:
 	$(shell command -v $(PYTHON) >/dev/null 2>&1 && echo $(PYTHON) || echo python3) -m venv $(VENV)
@@ -20,6 +20,12 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -n 2 -q --durations=30
+
+# The API reference from the docstrings (mkdocs.yml: mkdocstrings), into docs/_build/. --strict
+# fails the build on a broken cross-reference or a documented parameter the signature
+# lacks; quiet when it succeeds. (The env var silences mkdocs-material's banner.)
+docs: $(STAMP)
+	@NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict --quiet
 
 benchmark: $(STAMP)
 	$(BIN)/python benchmarks/theory_speed.py

@@ -898,7 +898,8 @@ def flow_crossing_times(params: HardParams | Problem, taus=None, t_max: float = 
     Args:
         taus: thresholds τ_s for key states s = 1..H (default 0.5γ^{2s/3}).
         t_max: stop at this many iterations.
-        rtol, atol: Radau tolerances (logits and clock).
+        rtol: Radau's relative tolerance (logits and clock).
+        atol: Radau's absolute tolerance (logits and clock).
         step_size: η converting flow time into iterations (default 0.99(1−γ)²/5).
         t_start: iterations integrated plainly in t before switching to σ.
         theta0: initial logits [S, A] (default 0); per-state means are dropped.

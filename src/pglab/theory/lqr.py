@@ -195,7 +195,7 @@ def lqr_gradient(lqr: ScalarLQR, k, sigma, horizon: int | None = None):
 @float64
 @partial(jax.jit, static_argnames="horizon")
 def lqr_fisher(lqr: ScalarLQR, k, sigma, horizon: int | None = None):
-    """Unnormalised discounted Fisher F = Σ_{t<horizon} γ^t E[∇log π ∇log πᵀ] [2, 2].
+    """Unnormalised discounted Fisher F = Σ_{t<horizon} γ^t E[∇log π ∇log πᵀ], shape [2, 2].
 
     For π = N(kx, σ²): ∇_k log π = εx/σ², ∇_σ log π = (ε² − σ²)/σ³ with ε = u − kx, so
     F = diag(M/σ², 2/(σ²(1−γ))) for the infinite horizon, the off-diagonal being E[ε³] = 0.

@@ -258,7 +258,8 @@ def make_method(name: str, episodes: int = 16, horizon: int = 100, baseline: boo
     """The `Method` called `name` (one of `ALL_METHODS`).
 
     Args:
-        episodes, horizon: Monte Carlo batch per iteration for the sampled methods.
+        episodes: Monte Carlo episodes per iteration for the sampled methods.
+        horizon: steps per Monte Carlo episode (sampled methods).
         baseline: REINFORCE and sample-npg subtract a per-state running-mean baseline.
         damping: ridge added to the sampled Fisher before solving (sample-npg).
     """
