@@ -24,7 +24,7 @@ from pglab.runtime import parse_cpu
 
 __all__ = ["TOP_KEYS", "split_settings", "default_configs", "apply_settings",
            "resolve_configs", "apply_hyperparams", "read_settings_file", "build_run_spec",
-           "resume_run_spec"]
+           "resume_run_spec", "wandb_settings"]
 
 TOP_KEYS = ("algo", "env", "preset", "hyperparams", "steps", "seed", "seeds")
 
@@ -150,6 +150,36 @@ def _one_of(names: Sequence[str]) -> str:
     return ", ".join(names[:-1]) + f" or {names[-1]}" if len(names) > 1 else names[0]
 
 
+def wandb_settings(wandb: Any, group: str | None = None, source: str = "--wandb") -> Any:
+    """The `pglab.training.spec.WandbSettings` of ``wandb``: None, a project name (with
+    ``group``, ``--wandb-group``), a mapping {"project", "group"} (`pglab.train`'s
+    ``wandb=``, a sweep's ``wandb:``, config.json) or a WandbSettings; ``source`` names it
+    in errors."""
+    from pglab.training.spec import WandbSettings
+
+    if wandb is None:
+        if group is not None:
+            raise ValueError("--wandb-group needs --wandb PROJECT")
+        return None
+    if isinstance(wandb, WandbSettings):
+        settings = wandb
+    elif isinstance(wandb, str):
+        settings = WandbSettings(wandb)
+    elif isinstance(wandb, Mapping):
+        unknown = sorted(set(wandb) - {"project", "group"})
+        if unknown or "project" not in wandb:
+            raise ValueError(f"{source}: expected a mapping with project and optionally "
+                             f"group, got keys {sorted(wandb)}")
+        try:
+            settings = WandbSettings(wandb["project"], wandb.get("group"))
+        except ValueError as e:
+            raise ValueError(f"{source}: {e}") from None
+    else:
+        raise ValueError(f"{source}: expected a W&B project name or a mapping with project "
+                         f"and group, got {wandb!r}")
+    return settings if group is None else dataclasses.replace(settings, group=group)
+
+
 def build_run_spec(algo: str | None, env: str | None, *, out: str | Path | None,
                    steps: int | None = None, seed: int | None = None,
                    seeds: Sequence[int] = (), preset: str | None = None,
@@ -157,10 +187,12 @@ def build_run_spec(algo: str | None, env: str | None, *, out: str | Path | None,
                    config: Mapping[str, Any] | None = None, assignments: Sequence[str] = (),
                    eval_every: int | None = None, eval_episodes: int | None = None,
                    tensorboard: bool = False, cpu: str = "auto",
-                   hyperparams: str | None = None) -> Any:
+                   hyperparams: str | None = None, wandb: Any = None,
+                   wandb_group: str | None = None, video_every: int | None = None) -> Any:
     """The validated `RunSpec` of `pglab train`'s options (``config_file`` is ``--config``,
-    ``assignments`` the ``--set`` strings, ``hyperparams`` ``--hyperparams``) and of
-    `pglab.train`'s (``config``, its dict)."""
+    ``assignments`` the ``--set`` strings, ``hyperparams`` ``--hyperparams``, ``wandb`` and
+    ``wandb_group`` ``--wandb``/``--wandb-group`` (`wandb_settings`), ``video_every``
+    ``--video-every``) and of `pglab.train`'s (``config``, its dict)."""
     from pglab.agents import ALGORITHMS
     from pglab.training.spec import RunSpec
 
@@ -197,13 +229,23 @@ def build_run_spec(algo: str | None, env: str | None, *, out: str | Path | None,
     loop = apply_overrides(loop, loop_changes, source="option")
     return RunSpec(algo=algo, env_id=env, seeds=seeds, out=Path(out), agent=agent, loop=loop,
                    preset=preset, tensorboard=tensorboard, cpu=parse_cpu(cpu),
-                   hyperparams=hyperparams)
+                   hyperparams=hyperparams, wandb=wandb_settings(wandb, wandb_group),
+                   video_every=_video_every(video_every))
+
+
+def _video_every(n: Any) -> int | None:
+    if n is not None and (isinstance(n, bool) or not isinstance(n, int) or n < 1):
+        raise ValueError(f"--video-every must be a positive number of evaluations, got {n!r}")
+    return n
 
 
 def resume_run_spec(out: str | Path | None, *, steps: int | None = None,
-                    tensorboard: bool = False, cpu: str = "auto") -> Any:
+                    tensorboard: bool = False, cpu: str = "auto", wandb: Any = None,
+                    wandb_group: str | None = None, video_every: int | None = None) -> Any:
     """The `RunSpec` the run(s) in ``out`` were started with (``config.json``, or each
-    ``seed=*/config.json``); ``steps`` may grow them."""
+    ``seed=*/config.json``); ``steps`` may grow them. ``wandb``, ``wandb_group`` and
+    ``video_every`` (as in `build_run_spec`) replace what config.json records, None
+    keeps it (a resumed run goes on logging to its W&B run)."""
     from pglab.agents import agent_config
     from pglab.training.spec import RunSpec, default_loop_config
     from pglab.training.rundir import read_json
@@ -225,10 +267,15 @@ def resume_run_spec(out: str | Path | None, *, steps: int | None = None,
                            {**first["loop"], "steps": steps or first["steps"]},
                            source=f"{out}/config.json")
     seeds = tuple(sorted(int(c["seed"]) for c in configs))
+    recorded = wandb_settings(first.get("wandb"), source=f"{out}/config.json: wandb")
+    if wandb is not None or wandb_group is not None:
+        recorded = wandb_settings(wandb or (recorded and recorded.project), wandb_group)
     return RunSpec(algo=first["algo"], env_id=first["env_id"], seeds=seeds, out=out,
                    agent=agent, loop=loop, preset=first.get("preset"), seed_dirs=seed_dirs,
                    tensorboard=tensorboard, cpu=parse_cpu(cpu),
-                   hyperparams=first.get("hyperparams"))
+                   hyperparams=first.get("hyperparams"), wandb=recorded,
+                   video_every=_video_every(video_every if video_every is not None
+                                            else first.get("video_every")))
 
 
 def idle_warmup(loop: Any) -> str | None:

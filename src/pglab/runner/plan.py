@@ -105,7 +105,8 @@ def expand(sweep: SweepSpec, out: str | Path, scale: float = 1.0) -> Plan:
                 name = grid_name(point)
                 spec = RunSpec(algo=c.algo, env_id=env, seeds=sweep.seeds,
                                out=out / c.name / env / name, agent=agent, loop=loop,
-                               preset=c.preset, seed_dirs=True, hyperparams=c.hyperparams)
+                               preset=c.preset, seed_dirs=True, hyperparams=c.hyperparams,
+                               wandb=sweep.wandb)
                 groups.append(Group(c.name, env, point, name, spec,
                                     tuple(run_id(spec, s) for s in sweep.seeds)))
     return Plan(sweep, out, scale, tuple(groups))

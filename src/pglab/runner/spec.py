@@ -8,6 +8,8 @@ The format (every key but ``configs`` and ``envs`` has a default)::
     steps: 2000000                # env steps per run
     evaluation: {every: 10000, episodes: 10}
     settings: {anneal_r: 0.25}    # agent/loop fields applied to every configuration
+    wandb: {project: td3-ald}     # optional: a W&B run per run directory (group: optional,
+                                  # default: each grid point's seeds form one group)
     configs:
       a:                          # a configuration: its name is a directory name
         algo: td3
@@ -39,7 +41,7 @@ from pglab.config import YamlLocations, load_yaml, read_text
 __all__ = ["SpecError", "ConfigSpec", "SweepSpec", "load_sweep", "parse_sweep", "grid_points",
            "grid_name", "scaled", "is_theory_spec"]
 
-TOP_KEYS = ("name", "envs", "seeds", "steps", "evaluation", "settings", "configs")
+TOP_KEYS = ("name", "envs", "seeds", "steps", "evaluation", "settings", "configs", "wandb")
 CONFIG_KEYS = ("algo", "preset", "hyperparams", "settings", "grid", "summary")
 EVAL_KEYS = ("every", "episodes")
 NAME_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.+-]*")
@@ -73,6 +75,8 @@ class SweepSpec:
     configs: tuple[ConfigSpec, ...]
     source: str = "<string>"
     text: str = ""
+    wandb: Any = None
+    """`pglab.training.spec.WandbSettings` of every run, or None."""
 
 
 def unknown_key_error(where: YamlLocations, path: tuple, key: str, allowed) -> SpecError:
@@ -192,8 +196,17 @@ def parse_sweep(text: str, source: str = "<string>") -> SweepSpec:
         configs.append(ConfigSpec(cname, str(raw["algo"]), raw.get("preset"),
                                   check_mapping(where, path + ("settings",), raw.get("settings")),
                                   grid, str(raw.get("summary", "")), raw.get("hyperparams")))
+    wandb = None
+    if data.get("wandb") is not None:
+        from pglab.settings import wandb_settings
+
+        raw = check_mapping(where, ("wandb",), data["wandb"], ("project", "group"))
+        try:
+            wandb = wandb_settings(raw, source="wandb")
+        except ValueError as e:
+            raise where.error(("wandb",), str(e).removeprefix("wandb: ")) from None
     sweep = SweepSpec(name, tuple(envs), tuple(seeds), steps, eval_every, eval_episodes,
-                      settings, tuple(configs), source, text)
+                      settings, tuple(configs), source, text, wandb)
     _validate(sweep, where)
     return sweep
 
@@ -331,4 +344,4 @@ def scaled(sweep: SweepSpec, scale: float) -> SweepSpec:
                                 for k, v in c.grid.items()}, c.summary, c.hyperparams)
                     for c in sweep.configs)
     return SweepSpec(sweep.name, sweep.envs, sweep.seeds[:n_seeds], steps, every, episodes,
-                     sweep.settings, configs, sweep.source, sweep.text)
+                     sweep.settings, configs, sweep.source, sweep.text, sweep.wandb)

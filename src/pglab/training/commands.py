@@ -53,6 +53,12 @@ class Train:
     """No progress bar."""
     tensorboard: bool = False
     """Also write TensorBoard scalars to RUN/tensorboard/ (pip install 'pglab[tensorboard]')."""
+    wandb: str | None = None
+    """Also log to this Weights & Biases project: one W&B run per run directory (config.json as its config, the train.csv and eval.csv rows against the env step, the --video-every videos); a resumed run resumes its W&B run (RUN/wandb.json). W&B's own settings apply (WANDB_MODE=offline, WANDB_DIR). With --resume, default: the project the run was started with. Needs pip install 'pglab[wandb]'."""
+    wandb_group: str | None = None
+    """W&B group of the runs (default: the --out directory when it holds several seeds)."""
+    video_every: int | None = None
+    """Film the first episode of every N-th evaluation (the first one included) to RUN/videos/step_NNNNNNNNN.mp4, and to W&B with --wandb. With --resume, default: as the run was started. Needs pip install 'pglab[video]' (and an env that renders rgb_array frames)."""
     cpu: str = "auto"
     """CPUs for training: auto (several --seeds and several allowed CPUs: one process per CPU, each training a contiguous group of the seeds pinned to its CPU; else the least busy CPU), one (one process on the least busy CPU only; use it when several trainings share the machine), none (unpinned; ~40% slower here), a CPU index N, or N,M (TD3/TD3-ALD: envs on M while critic-only updates run on N; slower than one CPU on the machine pglab was measured on, see benchmarks/RESULTS.md). auto's groups give each seed the numbers of one process up to the rounding of batched kernels."""
 
@@ -63,12 +69,14 @@ def run_spec_of(cfg: Train) -> Any:
 
     if cfg.resume:
         return resume_run_spec(cfg.out, steps=cfg.steps, tensorboard=cfg.tensorboard,
-                               cpu=cfg.cpu)
+                               cpu=cfg.cpu, wandb=cfg.wandb, wandb_group=cfg.wandb_group,
+                               video_every=cfg.video_every)
     return build_run_spec(cfg.algo, cfg.env, out=cfg.out, steps=cfg.steps, seed=cfg.seed,
                           seeds=cfg.seeds, preset=cfg.preset, config_file=cfg.config,
                           assignments=cfg.set, eval_every=cfg.eval_every,
                           eval_episodes=cfg.eval_episodes, tensorboard=cfg.tensorboard,
-                          cpu=cfg.cpu, hyperparams=cfg.hyperparams)
+                          cpu=cfg.cpu, hyperparams=cfg.hyperparams, wandb=cfg.wandb,
+                          wandb_group=cfg.wandb_group, video_every=cfg.video_every)
 
 
 def train(cfg: Train) -> int:
@@ -117,7 +125,7 @@ def evaluate_run(cfg: Eval) -> int:
     spec = resume_run_spec(cfg.run_dir, cpu="none")
     if cfg.video is not None:
         try:
-            import imageio.v2 as imageio
+            import imageio_ffmpeg  # noqa: F401 - pglab.training.tracking.write_video's
         except ImportError:
             raise ValueError("--video needs the rendering extra: pip install 'pglab[video]' "
                              "(imageio with ffmpeg)") from None
@@ -135,10 +143,9 @@ def evaluate_run(cfg: Eval) -> int:
     finally:
         env.close()
     if cfg.video is not None:
-        writer = imageio.get_writer(str(cfg.video), fps=env.metadata.get("render_fps", 30))
-        for frame in frames:
-            writer.append_data(frame)
-        writer.close()
+        from pglab.training.tracking import write_video
+
+        write_video(cfg.video, frames, env.metadata.get("render_fps") or 30)
     result = {"run_dir": str(cfg.run_dir), "checkpoint_step": policy.step,
               "episodes": cfg.episodes, "return_mean": stats["mean"],
               "return_std": stats["std"],

@@ -9,7 +9,8 @@ train together as one *group*: one vmapped program steps them all. Both loops
   holding states in the programs' raw form (`key_codec`) stacked over lanes
   (`stack_lanes`, `index_lane`),
 * and write what a run directory receives through one `RunGroup`: evaluation and log rows
-  (CSV, callbacks, TensorBoard), NaN checks, checkpoints, and done.json.
+  (CSV, callbacks, then the trackers of `pglab.training.tracking`: TensorBoard, W&B),
+  evaluation videos, NaN checks, checkpoints, and done.json.
 
 The loops themselves (`pglab.training.offpolicy`, `pglab.training.onpolicy`) keep only
 what differs: how a lane collects experience and how the agent learns from it.
@@ -36,6 +37,8 @@ from pglab.training.evaluation import evaluate
 from pglab.training.lock import RunLocked
 from pglab.training.rundir import CSVLog, claim_run_dir, read_json, save_checkpoint, write_done
 from pglab.training.spec import RunProtocol, TrainingDiverged
+from pglab.training.tracking import (EvalVideo, RunTracking, TensorBoardTracker, Tracker,
+                                     check_tracking, require_tensorboard, video_name)
 
 __all__ = ["Member", "train_pending", "load_checkpoints", "key_codec", "index_lane",
            "stack_lanes", "host_metrics", "checkpoint_files", "require_tensorboard",
@@ -61,6 +64,38 @@ class Lane(Protocol):
 Member = tuple[Any, int, Path]
 """(spec, seed, run directory) of one lane."""
 
+_TRACKING: dict[Path, RunTracking] = {}
+"""The `RunTracking` of each run directory `train_pending` holds claimed: a `RunGroup`
+finds its lanes' here (the loops build groups from their members and know no tracking)."""
+
+
+@contextlib.contextmanager
+def _tracked(spec: Any, seed: int, run_dir: Path):
+    """The claimed ``run_dir``'s tracking (`RunTracking.open`), registered for its `RunGroup`
+    while the block runs, and closed when it ends (failed, if by an exception)."""
+    tracking = RunTracking.open(spec, seed, run_dir)
+    _TRACKING[run_dir] = tracking
+    try:
+        yield tracking
+    except BaseException:
+        tracking.close(failed=True)
+        raise
+    else:
+        tracking.close()
+    finally:
+        _TRACKING.pop(run_dir, None)
+
+
+def _record_tracking(run_dir: Path, spec: Any) -> None:
+    """Bring a resumed run's config.json to this session's ``wandb`` and ``video_every``
+    (not part of the run's identity: a claim leaves them as the run was started)."""
+    path = run_dir / "config.json"
+    on_disk = read_json(path)
+    now = {**{k: v for k, v in on_disk.items() if k not in ("wandb", "video_every")},
+           **spec.tracking_json()}
+    if now != on_disk:
+        atomic_write(path, json.dumps(now, indent=2) + "\n")
+
 
 def train_pending(entries: Sequence[tuple[Any, list[Path]]],
                   train_group: Callable[[list[Member], int], list[dict]]
@@ -70,8 +105,12 @@ def train_pending(entries: Sequence[tuple[Any, list[Path]]],
     ``train_group(members, start)`` from the verified checkpoint `resume_steps` picks: lanes
     resumed from the same step train together (one vmapped group), different steps as
     separate groups. A run that another process is training is left to it: the others
-    train, then `RunLocked` names it. Returns each entry's summaries, one per seed, in seed
+    train, then `RunLocked` names it. Each claimed run's tracking (`RunTracking`: its W&B
+    run, its videos) is open while its claim is held; a missing extra fails before anything
+    is written (`check_tracking`). Returns each entry's summaries, one per seed, in seed
     order."""
+    for spec, _ in entries:
+        check_tracking(spec)
     summaries: dict[tuple[int, int], dict] = {}
     groups: dict[int, list[Member]] = collections.defaultdict(list)
     owner: dict[Path, int] = {}
@@ -88,6 +127,9 @@ def train_pending(entries: Sequence[tuple[Any, list[Path]]],
                 if status == "done":
                     summaries[e, seed] = read_json(d / "done.json")
                     continue
+                if status == "resume":
+                    _record_tracking(d, spec)
+                held.enter_context(_tracked(spec, seed, d))
                 pending.append((spec, seed, d))
                 owner[d] = e
         starts = resume_steps([d / "checkpoints" for _, _, d in pending])
@@ -177,32 +219,25 @@ def host_metrics(metrics: dict) -> dict[str, np.ndarray]:
 # what a group writes
 
 
-def require_tensorboard() -> Any:
-    """tensorboardX's SummaryWriter, or the error that names the extra to install."""
-    try:
-        from tensorboardX import SummaryWriter
-    except ImportError:
-        raise ValueError("--tensorboard needs the TensorBoard extra: pip install "
-                         "'pglab[tensorboard]' (tensorboardX); CSV logs are always written"
-                         ) from None
-    return SummaryWriter
-
-
 SPACES_NAME = "spaces.json"
 """What a loaded policy needs of the env, written when a run starts (`pglab.load_policy`
 reads it instead of making the env)."""
 
 
 def spaces_record(obs_dim: int, act_dim: int, discrete: bool, act_low: Any, act_high: Any,
-                  action_dtype: Any, one_hot: tuple[int, int] | None = None) -> dict:
+                  action_dtype: Any, one_hot: tuple[int, int] | None = None,
+                  flatten: dict | None = None) -> dict:
     """The contents of ``spaces.json``: flat observation size, action size and kind, the
-    action box (None for Discrete), the env's action dtype, and the (n, start) of a Discrete
-    observation space fed one-hot (None otherwise)."""
+    action box (None for Discrete), the env's action dtype, the (n, start) of a Discrete
+    observation space fed one-hot (None otherwise), and, only for a Dict or Tuple
+    observation space the env flattens, its structure (``flatten``:
+    `pglab.envs.make.observation_structure`)."""
     box = lambda b: None if b is None else np.asarray(b, np.float64).tolist()
     return {"obs_dim": int(obs_dim), "act_dim": int(act_dim), "discrete": bool(discrete),
             "act_low": box(act_low), "act_high": box(act_high),
             "action_dtype": str(np.dtype(action_dtype)),
-            "one_hot": None if one_hot is None else [int(one_hot[0]), int(one_hot[1])]}
+            "one_hot": None if one_hot is None else [int(one_hot[0]), int(one_hot[1])],
+            **({} if flatten is None else {"flatten": flatten})}
 
 
 def write_spaces(run_dir: Path, record: dict) -> None:
@@ -222,7 +257,10 @@ class RunGroup:
 
     Rows go only to lanes still live at their step (`pglab.training.callbacks.Stops`: a
     callback's True stops its lane), each row to the CSV, then to the lane's callbacks, then
-    to TensorBoard when asked for. ``wall_time`` counts on from a resumed checkpoint's.
+    to its trackers (`pglab.training.tracking`): TensorBoard when ``tensorboard``, and what
+    `train_pending` opened for the run (W&B). A run with ``video_every`` has its eval env
+    wrapped in `EvalVideo`: the first episode of every N-th evaluation goes to
+    RUN/videos/, then to the trackers. ``wall_time`` counts on from a resumed checkpoint's.
     """
 
     def __init__(self, lanes: Sequence[Lane], callbacks: Sequence[Sequence[Callable]],
@@ -234,10 +272,16 @@ class RunGroup:
         self.protocol = protocol
         self.stops = Stops(callbacks, [(lane.run_dir, lane.seed) for lane in self.lanes])
         self.advice = divergence_advice
-        self.writers: list = [None] * len(self.lanes)
-        if tensorboard:
-            writer = require_tensorboard()
-            self.writers = [writer(str(lane.run_dir / "tensorboard")) for lane in self.lanes]
+        self.tracking = [_TRACKING.get(lane.run_dir, RunTracking()) for lane in self.lanes]
+        self.trackers: list[list[Tracker]] = [
+            ([TensorBoardTracker(lane.run_dir)] if tensorboard else []) + t.trackers
+            for lane, t in zip(self.lanes, self.tracking)]
+        for lane, t in zip(self.lanes, self.tracking):
+            if t.video_every is not None:
+                if getattr(lane, "eval_env", None) is None:
+                    raise ValueError(f"--video-every: {lane.run_dir} is trained by a loop "
+                                     f"that evaluates without a host env to film")
+                lane.eval_env = EvalVideo(lane.eval_env)
         self.last_eval = "–"
         self.start_clock(0, 0.0)
 
@@ -268,28 +312,35 @@ class RunGroup:
                         f"{self.advice}, or resume with other settings in a new --out")
 
     def evaluate(self, step: int, act: Callable, states: Any) -> None:
-        """Evaluate every lane (`pglab.training.evaluation`) and write its eval.csv row."""
+        """Evaluate every lane (`pglab.training.evaluation`) and write its eval.csv row, and
+        the video of the lanes that film this evaluation."""
+        filmed = [i for i, (lane, t) in enumerate(zip(self.lanes, self.tracking))
+                  if self.stops.live(i, step) and t.records_video(len(lane.eval_log.rows()))]
+        for i in filmed:
+            self.lanes[i].eval_env.record(self.tracking[i].videos / video_name(step))
         self.write_evaluations(step, evaluate(act, states, self.lanes,
                                               self.protocol.eval_episodes,
                                               self.protocol.eval_seed_offset))
+        for i in filmed:
+            path = self.lanes[i].eval_env.take()
+            if path is not None:
+                for tracker in self.trackers[i]:
+                    tracker.video(step, path)
 
     def write_evaluations(self, step: int, results: Sequence[tuple[float, float, float]]
                           ) -> None:
         """Write each live lane's eval.csv row of ``results`` (per lane: return mean, return
         std, episode length mean), to its callbacks and TensorBoard; for a loop that
         evaluates by other means than `pglab.training.evaluation` (the compiled loop)."""
-        for i, (lane, w, (mean, std, length)) in enumerate(zip(self.lanes, self.writers,
-                                                                results)):
+        for i, (lane, (mean, std, length)) in enumerate(zip(self.lanes, results)):
             if not self.stops.live(i, step):
                 continue
             row = {"step": step, "return_mean": mean, "return_std": std,
                    "episode_length_mean": length, "wall_time": self.wall()}
             lane.eval_log.append(row)
             self.stops.emit(i, "eval", step, row)
-            if w is not None:
-                w.add_scalar("eval/return_mean", mean, step)
-                w.add_scalar("eval/episode_length_mean", length, step)
-                w.flush()
+            for tracker in self.trackers[i]:
+                tracker.row("eval", step, row)
         self.last_eval = f"{np.mean([r[0] for r in results]):.1f}"
 
     def log(self, step: int, metrics: dict[str, np.ndarray],
@@ -317,10 +368,8 @@ class RunGroup:
             row.update({k: float(v[i]) for k, v in metrics.items() if k in columns})
             lane.train_log.append(row)
             self.stops.emit(i, "log", step, row)
-            if self.writers[i] is not None:
-                for k, v in row.items():
-                    if k != "step" and v is not None:
-                        self.writers[i].add_scalar(f"train/{k}", v, step)
+            for tracker in self.trackers[i]:
+                tracker.row("log", step, row)
 
     def checkpoint(self, step: int, files: Callable[[int], dict[str, Callable[[Path], Any]]],
                    only: Sequence[int] | None = None) -> None:
@@ -347,7 +396,7 @@ class RunGroup:
 
     def finish(self, step: int, **extra: Any) -> list[dict]:
         """Write the done.json of every lane still running at the end (``step``), close the
-        TensorBoard writers, and return every lane's summary."""
+        trackers, and return every lane's summary."""
         summaries = []
         for i, lane in enumerate(self.lanes):
             if self.stops.stopped[i] is not None:
@@ -355,7 +404,7 @@ class RunGroup:
             else:
                 summary = run_summary(lane, step, self.wall(), **extra)
                 write_done(lane.run_dir, summary)
-            if self.writers[i] is not None:
-                self.writers[i].close()
+            for tracker in self.trackers[i]:
+                tracker.close()
             summaries.append(summary)
         return summaries

@@ -18,7 +18,7 @@ from pglab.envs.vector import VECTORIZATION
 from pglab.training.rundir import versions
 
 __all__ = ["RunProtocol", "LoopConfig", "OnPolicyLoopConfig", "RunSpec", "default_loop_config",
-           "run_dirs", "TrainingDiverged"]
+           "run_dirs", "TrainingDiverged", "WandbSettings"]
 
 
 @dataclass(frozen=True)
@@ -71,9 +71,14 @@ class LoopConfig(RunProtocol):
     buffer_size: int = 1_000_000
     """Replay capacity in transitions."""
     train_freq: int = 1
-    """Env steps between update phases."""
+    """Vector steps between update phases (env steps when n_envs is 1)."""
     gradient_steps: int = 1
     """Updates per update phase."""
+    n_envs: int = 1
+    """Envs each seed steps at once (a sync vector env with SAME_STEP autoreset): a vector
+    step stores n_envs transitions and updates gradient_steps times, so the update-to-data
+    ratio is gradient_steps / n_envs per env step. steps, learning_starts and the eval, log
+    and checkpoint intervals count env steps; steps rounds up to whole vector steps."""
     log_every: int = 1_000
     """Env steps between train.csv rows."""
     normalize_obs: bool = False
@@ -88,6 +93,7 @@ class LoopConfig(RunProtocol):
         check_int("buffer_size", self.buffer_size, 1)
         check_int("train_freq", self.train_freq, 1)
         check_int("gradient_steps", self.gradient_steps, 1)
+        check_int("n_envs", self.n_envs, 1)
         check_int("log_every", self.log_every, 1)
 
     @property
@@ -113,6 +119,37 @@ def default_loop_config(algo: str) -> RunProtocol:
     if ALGORITHMS[algo].family == "on-policy":
         return OnPolicyLoopConfig()
     return LoopConfig()
+
+
+# Characters W&B refuses in a project name.
+_WANDB_PROJECT_FORBIDDEN = "/\\#?%:"
+
+
+@dataclass(frozen=True)
+class WandbSettings:
+    """Where a run's Weights & Biases run goes (`pglab.training.tracking.WandbTracker`)."""
+
+    project: str
+    """The W&B project."""
+    group: str | None = None
+    """The W&B group; None: the spec's out directory when it holds several seeds (so
+    each configuration's seeds form one group), else no group."""
+
+    def __post_init__(self):
+        if not isinstance(self.project, str) or not self.project.strip():
+            raise ValueError(f"wandb project must be a non-empty name, got {self.project!r}")
+        bad = sorted(set(self.project) & set(_WANDB_PROJECT_FORBIDDEN))
+        if bad or len(self.project) > 128:
+            raise ValueError(f"wandb project {self.project!r} is not a W&B project name "
+                             f"(at most 128 characters, none of {_WANDB_PROJECT_FORBIDDEN})")
+        if self.group is not None and (not isinstance(self.group, str)
+                                       or not self.group.strip() or len(self.group) > 128):
+            raise ValueError(f"wandb group must be None or a non-empty name of at most 128 "
+                             f"characters, got {self.group!r}")
+
+    def record(self) -> dict:
+        """As config.json holds it."""
+        return {"project": self.project, "group": self.group}
 
 
 @dataclass(frozen=True)
@@ -142,6 +179,14 @@ class RunSpec:
     hyperparams: str | None = None
     """The tuned settings the configs started from (`pglab.hyperparams`, e.g. "zoo"), or
     None; recorded in config.json only when set, so other runs' config.json is unchanged."""
+    wandb: WandbSettings | None = None
+    """Also log every row to a Weights & Biases run per seed (`pglab.training.tracking`;
+    needs pip install 'pglab[wandb]'). Recorded in config.json when set; not part of the
+    run's identity."""
+    video_every: int | None = None
+    """Record the first episode of every N-th evaluation (the first, N+1-th, ...) to
+    RUN/videos/step_NNNNNNNNN.mp4 (needs pip install 'pglab[video]'); None: no videos.
+    Recorded in config.json when set; not part of the run's identity."""
 
     def __post_init__(self):
         if self.algo not in ALGORITHMS:
@@ -158,6 +203,24 @@ class RunSpec:
         if self.loop is None:
             object.__setattr__(self, "loop", default_loop_config(self.algo))
         object.__setattr__(self, "out", Path(self.out))
+        if self.wandb is not None and not isinstance(self.wandb, WandbSettings):
+            raise ValueError(f"wandb must be a WandbSettings or None, got {self.wandb!r}")
+        if self.video_every is not None:
+            check_int("video_every", self.video_every, 1)
+
+    @property
+    def eval_render_mode(self) -> str | None:
+        """The evaluation env's render mode: "rgb_array" when recording videos."""
+        return None if self.video_every is None else "rgb_array"
+
+    @property
+    def wandb_group(self) -> str | None:
+        """The W&B group of this spec's seeds (`WandbSettings.group`)."""
+        if self.wandb is None:
+            return None
+        if self.wandb.group is not None:
+            return self.wandb.group
+        return str(self.out) if self.per_seed_dirs else None
 
     @property
     def per_seed_dirs(self) -> bool:
@@ -165,13 +228,26 @@ class RunSpec:
         return len(self.seeds) > 1 if self.seed_dirs is None else self.seed_dirs
 
     def config_json(self, seed: int) -> dict:
+        loop = {k: v for k, v in config_to_dict(self.loop).items() if k != "steps"}
+        if loop.get("n_envs") == 1:
+            del loop["n_envs"]   # as before the field existed: those run directories resume
         out = {"algo": self.algo, "preset": self.preset, "env_id": self.env_id, "seed": seed,
-               "steps": self.loop.steps, "agent": config_to_dict(self.agent),
-               "loop": {k: v for k, v in config_to_dict(self.loop).items() if k != "steps"},
+               "steps": self.loop.steps, "agent": config_to_dict(self.agent), "loop": loop,
                "agent_type": type(self.agent).__name__, "versions": versions(),
                "created": datetime.now(timezone.utc).isoformat(timespec="seconds")}
         if self.hyperparams is not None:
             out["hyperparams"] = self.hyperparams
+        out.update(self.tracking_json())
+        return out
+
+    def tracking_json(self) -> dict:
+        """The config.json keys of `wandb` and `video_every`, each only when set (other runs'
+        config.json stays as it was; `pglab.training.rundir.IDENTITY_EXCLUDED` names them)."""
+        out: dict = {}
+        if self.wandb is not None:
+            out["wandb"] = self.wandb.record()
+        if self.video_every is not None:
+            out["video_every"] = self.video_every
         return out
 
 
