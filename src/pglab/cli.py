@@ -54,6 +54,9 @@ TREE: dict[str, dict[str, Command] | Command] = {
                      "or several seeds.", *_lazy("pglab.training.commands", "Train", "train")),
     "sweep": Command("Run a sweep spec (configurations × envs × grids × seeds) on a backend.",
                      *_lazy("pglab.runner.commands", "Sweep", "sweep")),
+    "tune": Command("Search a configuration's hyperparameters with Optuna (pglab[tune]): "
+                    "trials as run directories, pruning, resumable.",
+                    *_lazy("pglab.tune.commands", "Tune", "tune")),
     "report": Command("Report of a sweep directory: curves, tables, sensitivity, IQM "
                       "intervals (report.md and report.html).", *_lazy("pglab.results.commands", "Report", "report")),
     "eval": Command("Evaluate a run directory's newest checkpoint (optionally record a video).",

@@ -13,7 +13,8 @@ class Report:
     """Write report.md, a self-contained report.html, plots and CSV tables for a sweep."""
 
     sweep_dir: tyro.conf.Positional[Path]
-    """A directory written by pglab sweep (the one holding plan.json)."""
+    """A directory written by pglab sweep (the one holding plan.json) or pglab tune (the
+    one holding tune.json)."""
     out: Path | None = None
     """Where to write the report (default SWEEP_DIR/report/)."""
     last_k: int = 5
@@ -28,7 +29,13 @@ class Report:
 def report(cfg: Report) -> int:
     from pglab.results import theory_report
     from pglab.results.report import report_command
+    from pglab.tune.study import is_tune_dir
 
+    if is_tune_dir(cfg.sweep_dir):
+        from pglab.tune.report import write_tune_report
+        out = write_tune_report(cfg.sweep_dir, cfg.out).parent
+        print(f"wrote {out / 'report.md'} and {out / 'report.html'}")
+        return 0
     if theory_report.is_theory_sweep(cfg.sweep_dir):
         out = theory_report.write_theory_report(cfg.sweep_dir, cfg.out)
         print(f"wrote {out / 'report.md'} and {out / 'report.html'}")
