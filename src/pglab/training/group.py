@@ -256,9 +256,10 @@ class RunGroup:
     """The run directories of one group of lanes, and what the loop writes to them.
 
     Rows go only to lanes still live at their step (`pglab.training.callbacks.Stops`: a
-    callback's True stops its lane), each row to the CSV, then to the lane's callbacks, then
-    to its trackers (`pglab.training.tracking`): TensorBoard when ``tensorboard``, and what
-    `train_pending` opened for the run (W&B). A run with ``video_every`` has its eval env
+    callback's True stops its lane), each row to the CSV, then to the lane's trackers
+    (`pglab.training.tracking`: TensorBoard when ``tensorboard``, and what `train_pending`
+    opened for the run, W&B), then to its callbacks; the trackers come first, so that W&B
+    holds every row the CSV does even when a callback raises. A run with ``video_every`` has its eval env
     wrapped in `EvalVideo`: the first episode of every N-th evaluation goes to
     RUN/videos/, then to the trackers. ``wall_time`` counts on from a resumed checkpoint's.
     """
@@ -318,29 +319,29 @@ class RunGroup:
                   if self.stops.live(i, step) and t.records_video(len(lane.eval_log.rows()))]
         for i in filmed:
             self.lanes[i].eval_env.record(self.tracking[i].videos / video_name(step))
-        self.write_evaluations(step, evaluate(act, states, self.lanes,
-                                              self.protocol.eval_episodes,
-                                              self.protocol.eval_seed_offset))
-        for i in filmed:
-            path = self.lanes[i].eval_env.take()
-            if path is not None:
-                for tracker in self.trackers[i]:
-                    tracker.video(step, path)
+        results = evaluate(act, states, self.lanes, self.protocol.eval_episodes,
+                           self.protocol.eval_seed_offset)
+        self.write_evaluations(step, results,
+                               {i: self.lanes[i].eval_env.take() for i in filmed})
 
-    def write_evaluations(self, step: int, results: Sequence[tuple[float, float, float]]
-                          ) -> None:
+    def write_evaluations(self, step: int, results: Sequence[tuple[float, float, float]],
+                          videos: dict[int, Path | None] | None = None) -> None:
         """Write each live lane's eval.csv row of ``results`` (per lane: return mean, return
-        std, episode length mean), to its callbacks and TensorBoard; for a loop that
-        evaluates by other means than `pglab.training.evaluation` (the compiled loop)."""
+        std, episode length mean), to its trackers, with lane i's video ``videos[i]`` if
+        any, then to its callbacks; for a loop that evaluates by other means than
+        `pglab.training.evaluation` too (the compiled loop)."""
         for i, (lane, (mean, std, length)) in enumerate(zip(self.lanes, results)):
             if not self.stops.live(i, step):
                 continue
             row = {"step": step, "return_mean": mean, "return_std": std,
                    "episode_length_mean": length, "wall_time": self.wall()}
             lane.eval_log.append(row)
-            self.stops.emit(i, "eval", step, row)
+            video = (videos or {}).get(i)
             for tracker in self.trackers[i]:
                 tracker.row("eval", step, row)
+                if video is not None:
+                    tracker.video(step, video)
+            self.stops.emit(i, "eval", step, row)
         self.last_eval = f"{np.mean([r[0] for r in results]):.1f}"
 
     def log(self, step: int, metrics: dict[str, np.ndarray],
@@ -367,9 +368,9 @@ class RunGroup:
             columns = lane.train_log.columns
             row.update({k: float(v[i]) for k, v in metrics.items() if k in columns})
             lane.train_log.append(row)
-            self.stops.emit(i, "log", step, row)
             for tracker in self.trackers[i]:
                 tracker.row("log", step, row)
+            self.stops.emit(i, "log", step, row)
 
     def checkpoint(self, step: int, files: Callable[[int], dict[str, Callable[[Path], Any]]],
                    only: Sequence[int] | None = None) -> None:

@@ -25,6 +25,7 @@ import json
 import os
 import secrets
 import string
+import subprocess
 from pathlib import Path
 from typing import Any, Protocol, Sequence
 
@@ -222,38 +223,56 @@ class WandbTracker:
 
 
 class VideoFile:
-    """An MP4 (H.264, yuv420p; imageio-ffmpeg) written frame by frame, so an episode is never
-    held in memory, that appears at ``path`` only once complete (until then it is a
-    temporary file `pglab.io.is_temporary` recognises)."""
+    """An MP4 (H.264, yuv420p) written frame by frame by the ffmpeg binary imageio-ffmpeg
+    ships, so an episode is never held in memory; it appears at ``path`` only once complete
+    (until then it is a temporary file `pglab.io.is_temporary` recognises)."""
 
     def __init__(self, path: str | os.PathLike, fps: float):
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.tmp = self.path.parent / f".{self.path.name}.{secrets.token_hex(4)}.tmp"
         self.fps = float(fps)
-        self._frames: Any = None
+        self._ffmpeg: subprocess.Popen | None = None
+        self._shape: tuple[int, ...] = ()
 
     def append(self, frame: np.ndarray) -> None:
-        frame = np.asarray(frame, np.uint8)
+        frame = np.asarray(frame, np.uint8)[..., :3]
         # yuv420p needs even sides: pad an odd one by a repeated edge row or column.
         frame = np.pad(frame, ((0, frame.shape[0] % 2), (0, frame.shape[1] % 2), (0, 0)),
                        mode="edge")
-        if self._frames is None:
-            import imageio_ffmpeg
+        if self._ffmpeg is None:
+            from imageio_ffmpeg import get_ffmpeg_exe
 
-            self._frames = imageio_ffmpeg.write_frames(
-                str(self.tmp), (frame.shape[1], frame.shape[0]), fps=self.fps,
-                codec="libx264", macro_block_size=1, output_params=["-f", "mp4"],
-                ffmpeg_log_level="error")
-            self._frames.send(None)
-        self._frames.send(np.ascontiguousarray(frame))
+            h, w = frame.shape[:2]
+            # imageio-ffmpeg's own writer starts ffmpeg with preexec_fn=os.setpgrp: Python
+            # code between fork and exec, which can deadlock a process running JAX's
+            # threads (JAX warns of it). A new session keeps Ctrl-C from ffmpeg the same
+            # way, set up without running Python in the child.
+            self._ffmpeg = subprocess.Popen(
+                [get_ffmpeg_exe(), "-y", "-loglevel", "error", "-f", "rawvideo",
+                 "-pix_fmt", "rgb24", "-s", f"{w}x{h}", "-r", repr(self.fps), "-i", "-",
+                 "-an", "-c:v", "libx264", "-pix_fmt", "yuv420p", "-f", "mp4",
+                 str(self.tmp)],
+                stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                start_new_session=True)
+            self._shape = frame.shape
+        if frame.shape != self._shape:
+            self.discard()
+            raise ValueError(f"{self.path}: frame of shape {frame.shape} after frames of "
+                             f"shape {self._shape}")
+        self._ffmpeg.stdin.write(np.ascontiguousarray(frame).tobytes())
 
     def close(self) -> Path | None:
         """Finish the file and move it into place; its path, or None if it got no frame."""
-        if self._frames is None:
+        if self._ffmpeg is None:
             return None
-        self._frames.close()
-        self._frames = None
+        ffmpeg, self._ffmpeg = self._ffmpeg, None
+        ffmpeg.stdin.close()
+        errors = ffmpeg.stderr.read().decode(errors="replace").strip()
+        ffmpeg.stderr.close()
+        if ffmpeg.wait() != 0:
+            self.tmp.unlink(missing_ok=True)
+            raise OSError(f"ffmpeg could not write {self.path}: {errors}")
         fd = os.open(self.tmp, os.O_RDONLY)
         try:
             os.fsync(fd)
@@ -264,9 +283,10 @@ class VideoFile:
         return self.path
 
     def discard(self) -> None:
-        if self._frames is not None:
-            self._frames.close()
-            self._frames = None
+        if self._ffmpeg is not None:
+            ffmpeg, self._ffmpeg = self._ffmpeg, None
+            ffmpeg.kill()
+            ffmpeg.communicate()
         self.tmp.unlink(missing_ok=True)
 
 
