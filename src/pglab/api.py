@@ -19,7 +19,7 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 
 import numpy as np
 
-from pglab.policy import DeterministicPredict
+from pglab.policy import DeterministicPredict, flatten_structured
 from pglab.training.run import Run
 
 __all__ = ["ConfigError", "Run", "Policy", "train", "load_policy", "evaluate",
@@ -140,20 +140,27 @@ class Policy(DeterministicPredict):
     action rescaling, exactly as evaluation applies them.
 
     ``policy(obs)`` takes one observation ``[o]`` or a batch ``[B, o]`` (numpy) and returns
-    the action(s) in the env's action space, one jitted call per batch.
+    the action(s) in the env's action space, one jitted call per batch. For an env with a
+    Dict or Tuple observation space it takes the env's own observations (a mapping or a
+    tuple, one or a vector env's batch) or the flat vector (`pglab.policy`, "Structured
+    observations").
     """
 
     def __init__(self, run_dir: Path, step: int, algo: str, env_id: str, discrete: bool,
                  act: Callable[[np.ndarray], np.ndarray], preprocess, postprocess,
-                 one_hot: tuple[int, int] | None = None):
+                 one_hot: tuple[int, int] | None = None, flatten: dict | None = None):
         self.run_dir, self.step, self.algo, self.env_id = run_dir, step, algo, env_id
         self.discrete = discrete
         self._act, self._pre, self._post = act, preprocess, postprocess
-        # Discrete(n, start) observations are fed one-hot, as the on-policy loop does.
-        self._one_hot = one_hot
+        # Discrete(n, start) observations are fed one-hot, as the on-policy loop does, and
+        # Dict/Tuple ones flattened as the loops' envs flatten them.
+        self._one_hot, self._flatten = one_hot, flatten
 
     def __call__(self, obs: Any) -> np.ndarray:
-        if self._one_hot is not None:
+        structured = flatten_structured(self._flatten, obs)
+        if structured is not None:
+            batch, single = structured
+        elif self._one_hot is not None:
             x = np.asarray(obs, np.int64)
             single = x.ndim == 0
             n, start = self._one_hot
@@ -245,7 +252,8 @@ def load_policy(run_dir: str | Path, step: int | None = None) -> Policy:
     def post(a: np.ndarray) -> np.ndarray:
         return (low + (a.astype(np.float64) + 1.0) * half).astype(dtype)
 
-    return Policy(run_dir, step, spec.algo, spec.env_id, False, act, pre, post)
+    return Policy(run_dir, step, spec.algo, spec.env_id, False, act, pre, post,
+                  flatten=spaces.get("flatten"))
 
 
 def _onpolicy(spec: Any, run_dir: Path, step: int, ckpt: Path, host: dict) -> Policy:
@@ -278,7 +286,8 @@ def _onpolicy(spec: Any, run_dir: Path, step: int, ckpt: Path, host: dict) -> Po
             return a.astype(np.int64)
         return np.clip(a, low, high).astype(dtype)
 
-    return Policy(run_dir, step, spec.algo, spec.env_id, discrete, act, pre, post, one_hot)
+    return Policy(run_dir, step, spec.algo, spec.env_id, discrete, act, pre, post, one_hot,
+                  spaces.get("flatten"))
 
 
 def _spaces(run_dir: Path, spec: Any) -> dict:
@@ -303,7 +312,7 @@ def _spaces(run_dir: Path, spec: Any) -> dict:
     dtype = env.action_space.dtype
     env.close()
     return spaces_record(p.obs_dim, p.act_dim, p.discrete, p.act_low, p.act_high, dtype,
-                         one_hot)
+                         one_hot, p.flatten)
 
 
 def evaluate(policy: Policy | Callable[[np.ndarray], Any], env: str | Any, episodes: int = 10,

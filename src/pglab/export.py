@@ -215,7 +215,8 @@ def _observation(spec: Any, host: dict, spaces: dict, on_policy: bool,
     if normalize:
         arrays["obs_mean"] = np.array(norm.rms.mean, copy=True)
         arrays["obs_var"] = np.array(norm.rms.var, copy=True)
-    return {"one_hot": spaces["one_hot"], "dtype": dtype, "normalize": normalize,
+    return {"one_hot": spaces["one_hot"], "flatten": spaces.get("flatten"), "dtype": dtype,
+            "normalize": normalize,
             "clip": norm.clip if normalize else None}
 
 

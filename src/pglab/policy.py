@@ -19,12 +19,28 @@ network's output to the env's action space. It is an ``.npz`` without pickled ob
     metadata = {"format": "pglab.policy", "version": 1, "algo", "env_id", "step",
                 "obs_dim", "act_dim", "discrete",
                 "network": {"hidden": [...], "activation", "layer_norm", "head"},
-                "observation": {"one_hot": null | [n, start], "dtype", "normalize", "clip"},
+                "observation": {"one_hot": null | [n, start], "flatten": null | structure,
+                                "dtype", "normalize", "clip"},
                 "action": {"map": "clip" | "rescale" | "index", "dtype"}}
 
 ``observation.dtype`` is what raw observations become before the normaliser (float32 for
 on-policy runs, float64 off-policy, as each loop feeds its normaliser), ``clip`` its
 bound (null: unclipped); ``action.dtype`` is the env's action dtype (int64 indices).
+
+Structured observations: ``observation.flatten`` (null, or absent in older files, for flat
+observation spaces) describes the ``Dict`` or ``Tuple`` observation space the run's env
+flattened (`pglab.envs.make.observation_structure`)::
+
+    {"type": "Dict", "spaces": [[key, entry], ...]}  or  {"type": "Tuple", "spaces": [entry, ...]}
+    entry: {"type": "Box", "shape", "dtype"} | {"type": "Discrete", "n", "start"}
+           | {"type": "MultiBinary", "shape"}
+
+With it, a policy takes what the env returns — a mapping of the Dict's keys, or a tuple for
+a Tuple, one observation or a batch as a vector env stacks them (each entry with a leading
+batch axis) — and flattens it as ``gymnasium.spaces.flatten`` does (`flatten_structured`:
+the entries in order, Box and MultiBinary values cast to their dtype and raveled, Discrete
+ones one-hot); any other array is taken as the flat vector itself, ``[o]`` or ``[B, o]``
+(what `pglab.envs.make_env`'s envs return). The JAX and ONNX exports take the flat vector.
 
 Heads (the noiseless action of each actor of `pglab.networks`): ``gaussian`` — the mean of
 the on-policy Gaussian (its log σ is not stored); ``categorical`` — the argmax of the
@@ -50,7 +66,7 @@ from typing import Any, BinaryIO, Mapping
 import numpy as np
 
 __all__ = ["NumpyPolicy", "FORMAT", "VERSION", "HEADS", "ACTIVATIONS", "ACTION_MAPS",
-           "forward", "activation", "check_metadata"]
+           "forward", "activation", "check_metadata", "flatten_structured", "structure_size"]
 
 FORMAT = "pglab.policy"
 VERSION = 1
@@ -87,6 +103,87 @@ def _layer_norm(xp: Any, x: Any, scale: Any, bias: Any) -> Any:
     mean = xp.mean(x, axis=-1, keepdims=True)
     var = xp.maximum(xp.mean(x * x, axis=-1, keepdims=True) - mean * mean, 0.0)
     return (x - mean) * (scale / xp.sqrt(var + _LAYER_NORM_EPS)) + bias
+
+
+def _entry_size(entry: Mapping) -> int:
+    if entry["type"] == "Discrete":
+        return int(entry["n"])
+    if entry["type"] in ("Box", "MultiBinary"):
+        return math.prod(int(d) for d in entry["shape"])
+    raise ValueError(f"unknown observation entry type {entry['type']!r}")
+
+
+def _entries(structure: Mapping) -> list[tuple[Any, Mapping]]:
+    """(key or index, entry) of a structure, in flattening order."""
+    if structure["type"] == "Dict":
+        return [(str(k), e) for k, e in structure["spaces"]]
+    if structure["type"] == "Tuple":
+        return list(enumerate(structure["spaces"]))
+    raise ValueError(f"unknown observation structure type {structure['type']!r}")
+
+
+def structure_size(structure: Mapping) -> int:
+    """Length of the flat vector a structure flattens into (KeyError/TypeError/ValueError
+    for a malformed one)."""
+    return sum(_entry_size(e) for _, e in _entries(structure))
+
+
+def _flat_entry(entry: Mapping, x: Any, where: str) -> tuple[np.ndarray, bool]:
+    """(one entry's values flattened, float64 [B, size], whether x was one observation)."""
+    if entry["type"] == "Discrete":
+        n, start = int(entry["n"]), int(entry["start"])
+        a = np.asarray(x)
+        if a.ndim > 1 or not (np.issubdtype(a.dtype, np.integer) or np.all(a == np.round(a))):
+            raise ValueError(f"observation entry {where} must be an index of Discrete({n}, "
+                             f"start={start}) or a batch [B] of them, got {x!r}")
+        index = np.atleast_1d(a).astype(np.int64) - start
+        if np.any((index < 0) | (index >= n)):
+            raise ValueError(f"observation entry {where} is outside Discrete({n}, "
+                             f"start={start}): {x!r}")
+        return (index[:, None] == np.arange(n)[None, :]).astype(np.float64), a.ndim == 0
+    shape = tuple(int(d) for d in entry["shape"])
+    a = np.asarray(x, dtype=entry.get("dtype", "int8"))   # MultiBinary's dtype is int8
+    if a.shape == shape:
+        return a.reshape(1, -1).astype(np.float64), True
+    if a.ndim == len(shape) + 1 and a.shape[1:] == shape:
+        return a.reshape(len(a), -1).astype(np.float64), False
+    raise ValueError(f"observation entry {where} must have shape {shape} (or [B, *{shape}] "
+                     f"for a batch), got shape {a.shape}")
+
+
+def flatten_structured(structure: Mapping | None, obs: Any) -> tuple[np.ndarray, bool] | None:
+    """A structured observation → ``(flat, single)``: the float64 batch ``[B, o]`` that
+    ``gymnasium.spaces.flatten`` makes of each observation, and whether ``obs`` was one
+    observation rather than a batch. None when ``structure`` is None or ``obs`` is not
+    structured (not a mapping for a Dict, not a tuple for a Tuple): a flat vector.
+
+    Raises:
+        ValueError: A mapping without exactly the Dict's keys, a tuple of the wrong length,
+            an entry of the wrong shape, a Discrete value out of range, or a batch whose
+            entries disagree on the batch size.
+    """
+    if structure is None:
+        return None
+    dict_space = structure["type"] == "Dict"
+    if not isinstance(obs, Mapping if dict_space else tuple):
+        return None
+    entries = _entries(structure)
+    if dict_space:
+        keys = [k for k, _ in entries]
+        if set(obs) != set(keys):
+            raise ValueError(f"the observation must be a mapping with exactly the keys "
+                             f"{keys}, got {sorted(map(str, obs))}")
+    elif len(obs) != len(entries):
+        raise ValueError(f"the observation must be a tuple of {len(entries)} entries, got "
+                         f"{len(obs)}")
+    parts = [_flat_entry(e, obs[k], repr(k) if dict_space else str(k)) for k, e in entries]
+    singles = {single for _, single in parts}
+    sizes = {len(flat) for flat, _ in parts}
+    if len(singles) > 1 or len(sizes) > 1:
+        raise ValueError(f"the observation's entries must all be one observation or all a "
+                         f"batch of the same size, got batch sizes "
+                         f"{[None if single else len(flat) for flat, single in parts]}")
+    return np.concatenate([flat for flat, _ in parts], axis=1), singles.pop()
 
 
 def _observations(xp: Any, meta: Mapping, arrays: Mapping[str, Any], obs: Any) -> Any:
@@ -166,6 +263,12 @@ def _expected_arrays(meta: Mapping) -> dict[str, tuple[int, ...]]:
         raise ValueError(f"action map {act['map']!r} with head {net['head']!r}")
     if obs["one_hot"] is not None and int(obs["one_hot"][0]) != o:
         raise ValueError(f"one_hot over {obs['one_hot'][0]} values for obs_dim {o}")
+    if obs.get("flatten") is not None:
+        if obs["one_hot"] is not None:
+            raise ValueError("both one_hot and flatten")
+        if structure_size(obs["flatten"]) != o:
+            raise ValueError(f"flatten makes {structure_size(obs['flatten'])} values for "
+                             f"obs_dim {o}")
     for dtype in (obs["dtype"], act["dtype"]):
         np.dtype(dtype)   # TypeError for a name numpy does not know
     sizes = [o, *hidden, 2 * a if net["head"] == "squashed_gaussian" else a]
@@ -229,8 +332,10 @@ class NumpyPolicy(DeterministicPredict):
     (observation normalisation, actor, action map) from a policy file.
 
     ``policy(obs)`` takes one observation ``[o]`` or a batch ``[B, o]`` (an index or
-    indices ``[B]`` for a Discrete observation space, fed one-hot as in training) and
-    returns the action(s) in the env's action space.
+    indices ``[B]`` for a Discrete observation space, fed one-hot as in training; for a Dict
+    or Tuple observation space, the env's own observation or a vector env's batch of them,
+    or the flat vector, see the module docstring) and returns the action(s) in the env's
+    action space.
     """
 
     def __init__(self, metadata: Mapping, arrays: Mapping[str, np.ndarray],
@@ -280,7 +385,10 @@ class NumpyPolicy(DeterministicPredict):
         return atomic_write(path, self.to_bytes())
 
     def __call__(self, obs: Any) -> np.ndarray:
-        if self.metadata["observation"]["one_hot"] is not None:
+        structured = flatten_structured(self.metadata["observation"].get("flatten"), obs)
+        if structured is not None:
+            batch, single = structured
+        elif self.metadata["observation"]["one_hot"] is not None:
             x = np.asarray(obs, np.int64)
             single = x.ndim == 0
             batch = np.atleast_1d(x)
@@ -289,8 +397,12 @@ class NumpyPolicy(DeterministicPredict):
             single = x.ndim == 1
             batch = np.atleast_2d(x)
             if batch.ndim != 2 or batch.shape[1] != self.obs_dim:
+                structure = self.metadata["observation"].get("flatten")
+                also = "" if structure is None else (
+                    f" (flat vectors), or the env's {structure['type']} observations (a "
+                    f"{'mapping' if structure['type'] == 'Dict' else 'tuple'}, one or a batch)")
                 raise ValueError(f"observations must be [{self.obs_dim}] or "
-                                 f"[B, {self.obs_dim}], got shape {x.shape}")
+                                 f"[B, {self.obs_dim}]{also}, got shape {x.shape}")
         out = forward(np, self.metadata, self._compute, batch)
         return out[0] if single else out
 

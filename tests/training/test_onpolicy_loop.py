@@ -152,7 +152,9 @@ def _cli(capsys, *args):
 
 
 class DictObsEnv(gymnasium.Env):
-    observation_space = gymnasium.spaces.Dict({"x": gymnasium.spaces.Box(-1, 1, (2,))})
+    # Nested: a one-level Dict of boxes is flattened (tests/envs/test_structured_obs.py).
+    observation_space = gymnasium.spaces.Dict(
+        {"x": gymnasium.spaces.Dict({"y": gymnasium.spaces.Box(-1, 1, (2,))})})
     action_space = gymnasium.spaces.Discrete(2)
 
     def reset(self, *, seed=None, options=None):

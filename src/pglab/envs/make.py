@@ -12,6 +12,16 @@ back with :func:`set_obs_normalization_state`. pglab's training loops do not nor
 the env: both hold a `pglab.data.ObsNormalizer` per seed, which also normalises
 evaluation observations and the final observations of vector envs.
 
+Structured observations: a ``Dict`` or ``Tuple`` observation space of ``Box`` (at most 2-D),
+``Discrete`` and ``MultiBinary`` entries (gymnasium's goal-conditioned
+``{observation, achieved_goal, desired_goal}`` envs, say) is flattened by :func:`make_env`
+with ``gymnasium.wrappers.FlattenObservation`` (``gymnasium.spaces.flatten``: the entries'
+values in order, one-hot for the ``Discrete`` ones), so every deep agent sees one vector;
+:func:`observation_structure` describes such a space as JSON (the format is
+`pglab.policy`'s), which a run records so that its loaded policy flattens the env's own
+observations the same way. Images (a ``Box`` of 3 or more dimensions) and deeper nesting
+are refused by the agents' checks with a message naming the space and what pglab supports.
+
 :func:`continuous_spec` checks that an env is one the continuous-control agents can drive
 (a flat ``Box`` observation, a bounded 1-D ``Box`` action) and returns the dimensions and
 bounds they are built from.
@@ -24,6 +34,7 @@ References:
 from __future__ import annotations
 
 import difflib
+import json
 from dataclasses import dataclass, fields
 from typing import Any
 
@@ -31,7 +42,8 @@ import gymnasium
 import numpy as np
 from gymnasium import error as gym_error
 from gymnasium import spaces
-from gymnasium.wrappers import NormalizeObservation, RecordEpisodeStatistics, TimeLimit
+from gymnasium.wrappers import (FlattenObservation, NormalizeObservation,
+                                RecordEpisodeStatistics, TimeLimit)
 from gymnasium.wrappers.vector import NormalizeObservation as VectorNormalizeObservation
 
 from pglab.envs.functional import (
@@ -44,8 +56,9 @@ from pglab.envs.functional import (
     jax_env_spec,
 )
 
-__all__ = ["EnvSpec", "continuous_spec", "list_env_ids", "make_env", "make_functional_env",
-           "obs_normalization_state", "set_obs_normalization_state"]
+__all__ = ["EnvSpec", "continuous_spec", "flattened_structure", "flattens", "list_env_ids",
+           "make_env", "make_functional_env", "obs_normalization_state", "observation_structure",
+           "set_obs_normalization_state"]
 
 # gymnasium's own env families and the pip extra that brings each one's dependencies.
 _EXTRAS = {"mujoco": "mujoco", "box2d": "box2d", "classic_control": "classic-control",
@@ -68,12 +81,15 @@ def list_env_ids(prefix: str = "") -> list[str]:
 
 def make_env(env_id: str, seed: int | None = None, *, normalize_obs: bool = False,
              max_episode_steps: int | None = None, render_mode: str | None = None,
-             **kwargs: Any) -> gymnasium.Env:
+             flatten_obs: bool = True, **kwargs: Any) -> gymnasium.Env:
     """Make a registered gymnasium env with episode statistics and optional obs normalisation.
 
     The wrappers, innermost first: whatever ``gymnasium.make`` applies (``TimeLimit``, the
     passive env checker, order enforcing), then ``RecordEpisodeStatistics`` (so the recorded
-    return is the env's own reward), then ``NormalizeObservation`` if ``normalize_obs``.
+    return is the env's own reward), then ``FlattenObservation`` if ``flatten_obs`` and the
+    observation space is one pglab flattens (:func:`flattens`: a ``Dict`` or ``Tuple`` of
+    ``Box``, ``Discrete`` and ``MultiBinary`` spaces), then ``NormalizeObservation`` if
+    ``normalize_obs`` (so it normalises the flat vector).
 
     Seeding: when ``seed`` is given the action and observation spaces' samplers are seeded
     with it, so ``env.action_space.sample()`` is reproducible. The env itself is *not*
@@ -92,6 +108,9 @@ def make_env(env_id: str, seed: int | None = None, *, normalize_obs: bool = Fals
         max_episode_steps: Positive time limit overriding the registered one, or None to
             keep the registered one.
         render_mode: One of the env's ``metadata["render_modes"]``, or None.
+        flatten_obs: Flatten a structured observation space pglab supports (what every
+            deep agent needs); False keeps the env's own observations. Other spaces are
+            left as they are either way.
         **kwargs: Passed to ``gymnasium.make`` and on to the env's constructor.
 
     Returns:
@@ -135,13 +154,16 @@ def make_env(env_id: str, seed: int | None = None, *, normalize_obs: bool = Fals
                          f"render modes are {sorted(modes)} (or None for no rendering).")
 
     env = RecordEpisodeStatistics(env)
+    if flatten_obs and flattens(env.observation_space):
+        env = FlattenObservation(env)
     if normalize_obs:
         if not isinstance(env.observation_space, spaces.Box):
             space = env.observation_space
             env.close()
-            raise ValueError(f"normalize_obs=True needs a Box observation space; {env_id!r} "
-                             f"has {space}. Wrap it in gymnasium.wrappers.FlattenObservation "
-                             f"first, or pass normalize_obs=False.")
+            raise ValueError(f"normalize_obs=True needs a Box observation space (or a Dict or "
+                             f"Tuple that flatten_obs=True flattens); {env_id!r} has {space}. "
+                             f"Wrap it in gymnasium.wrappers.FlattenObservation first, or pass "
+                             f"normalize_obs=False.")
         env = NormalizeObservation(env)
     if seed is not None:
         env.action_space.seed(int(seed))
@@ -350,6 +372,9 @@ class EnvSpec:
     """Upper action bounds, float32 [act_dim] (read-only)."""
     max_episode_steps: int | None
     """Time limit of an episode, or None if the env has none."""
+    flatten: dict | None = None
+    """The `observation_structure` of the Dict or Tuple observation space the env flattens
+    into the vector (`flattened_structure`), or None if its observations are flat."""
 
     def __post_init__(self):
         for name in ("obs_dim", "act_dim"):
@@ -373,6 +398,9 @@ class EnvSpec:
             raise ValueError(f"EnvSpec.max_episode_steps must be None or a positive integer, "
                              f"got {m!r}.")
         object.__setattr__(self, "max_episode_steps", None if m is None else int(m))
+        if self.flatten is not None and not isinstance(self.flatten, dict):
+            raise ValueError(f"EnvSpec.flatten must be None or an observation_structure dict, "
+                             f"got {self.flatten!r}.")
 
     # Arrays make the generated __eq__ ambiguous, so compare (and hash) by value explicitly.
     def __eq__(self, other: object) -> bool:
@@ -383,7 +411,8 @@ class EnvSpec:
 
     def __hash__(self) -> int:
         return hash((self.obs_dim, self.act_dim, self.act_low.tobytes(),
-                     self.act_high.tobytes(), self.max_episode_steps))
+                     self.act_high.tobytes(), self.max_episode_steps,
+                     json.dumps(self.flatten, sort_keys=True)))
 
 
 def _max_episode_steps(env: Any) -> int | None:
@@ -398,18 +427,126 @@ def _max_episode_steps(env: Any) -> int | None:
     return None
 
 
+# ----------------------------------------------------------------- structured observations
+
+# The entries pglab flattens in a Dict or Tuple observation space; a Box of more dimensions
+# is an image (height, width, channels), which an MLP over its flat pixels serves badly.
+STRUCTURED_ENTRIES = (spaces.Box, spaces.Discrete, spaces.MultiBinary)
+MAX_ENTRY_DIMS = 2
+
+
+def _entries(space: spaces.Dict | spaces.Tuple) -> list[tuple[str, Any]]:
+    """(how a message names it, subspace) of each entry, in flattening order."""
+    if isinstance(space, spaces.Dict):
+        return [(repr(k), s) for k, s in space.spaces.items()]
+    return [(str(i), s) for i, s in enumerate(space.spaces)]
+
+
+def _structure_problem(space: spaces.Dict | spaces.Tuple) -> tuple[str, str] | None:
+    """(what is wrong, what to do) for a Dict or Tuple pglab does not flatten, else None."""
+    if isinstance(space, spaces.Dict) and not all(isinstance(k, str) for k in space.spaces):
+        return ("its keys are not all strings", "Wrap the env in a gymnasium.ObservationWrapper "
+                "whose Dict has string keys.")
+    entries = _entries(space)
+    if not entries:
+        return "it has no entries", "Give the env an observation."
+    for label, sub in entries:
+        if isinstance(sub, (spaces.Dict, spaces.Tuple)):
+            return (f"its entry {label} is itself a {type(sub).__name__}, and pglab flattens "
+                    f"one level of nesting", "Wrap the env in a gymnasium.ObservationWrapper "
+                    "that gives one Dict or Tuple of such spaces (or flatten it all yourself "
+                    "with gymnasium.wrappers.FlattenObservation; the policy then takes the "
+                    "flat vector).")
+        if not isinstance(sub, STRUCTURED_ENTRIES):
+            return (f"its entry {label} is a {type(sub).__name__}", "Wrap the env in a "
+                    "gymnasium.ObservationWrapper that encodes that entry as a Box.")
+        if isinstance(sub, spaces.Box) and len(sub.shape) > MAX_ENTRY_DIMS:
+            return _image_problem(f"its entry {label} is", sub)
+    return None
+
+
+def _image_problem(what: str, box: spaces.Box) -> tuple[str, str]:
+    return (f"{what} a Box of shape {box.shape}, an image as far as pglab can tell",
+            "pglab has no convolutional encoder: wrap the env in a gymnasium.ObservationWrapper "
+            "that turns the pixels into features (or in gymnasium.wrappers.FlattenObservation "
+            "to feed the raw pixels as one vector, if that is really wanted).")
+
+
+def flattens(space: Any) -> bool:
+    """Whether pglab flattens ``space`` for its agents: a ``Dict`` (string keys) or ``Tuple``
+    of ``Box`` (at most 2-D), ``Discrete`` and ``MultiBinary`` spaces, one level deep."""
+    return isinstance(space, (spaces.Dict, spaces.Tuple)) and _structure_problem(space) is None
+
+
+def observation_structure(space: spaces.Dict | spaces.Tuple) -> dict:
+    """The JSON description of a space pglab flattens, as `pglab.policy` reads it:
+    ``{"type": "Dict", "spaces": [[key, entry], ...]}`` or ``{"type": "Tuple", "spaces":
+    [entry, ...]}`` in flattening order, each entry ``{"type": "Box", "shape", "dtype"}``,
+    ``{"type": "Discrete", "n", "start"}`` or ``{"type": "MultiBinary", "shape"}``.
+
+    Raises:
+        ValueError: If pglab does not flatten ``space`` (:func:`flattens`).
+    """
+    if not flattens(space):
+        raise ValueError(f"pglab does not flatten the observation space {space}")
+
+    def entry(s: Any) -> dict:
+        if isinstance(s, spaces.Discrete):
+            return {"type": "Discrete", "n": int(s.n), "start": int(s.start)}
+        shape = [int(d) for d in s.shape]
+        if isinstance(s, spaces.MultiBinary):
+            return {"type": "MultiBinary", "shape": shape}
+        return {"type": "Box", "shape": shape, "dtype": np.dtype(s.dtype).name}
+
+    if isinstance(space, spaces.Dict):
+        return {"type": "Dict", "spaces": [[k, entry(s)] for k, s in space.spaces.items()]}
+    return {"type": "Tuple", "spaces": [entry(s) for s in space.spaces]}
+
+
+def flattened_structure(env: Any) -> dict | None:
+    """The :func:`observation_structure` of the space that ``env``'s ``FlattenObservation``
+    wrapper (:func:`make_env`'s) flattens, or None if env flattens no Dict or Tuple."""
+    while isinstance(env, gymnasium.Wrapper):
+        if type(env) is FlattenObservation and flattens(env.env.observation_space):
+            return observation_structure(env.env.observation_space)
+        env = env.env
+    return None
+
+
 def check_flat_observations(env: gymnasium.Env, algo: str) -> None:
-    """Refuse an observation space that is not a 1-D Box, saying what would make one."""
+    """Refuse an observation space that is not a 1-D Box, saying what would make one: one
+    paragraph naming the space, why, and what pglab supports."""
     obs = env.observation_space
-    if not isinstance(obs, spaces.Box) or len(obs.shape) != 1 or obs.shape[0] < 1:
-        # FlattenObservation handles these (one-hot for the discrete ones), not Graph/Text/...
-        flattenable = isinstance(obs, (spaces.Box, spaces.Dict, spaces.Tuple, spaces.Discrete,
-                                       spaces.MultiDiscrete, spaces.MultiBinary))
-        hint = ("wrap the env in gymnasium.wrappers.FlattenObservation (one-hot for discrete "
-                "parts) to get one" if flattenable else
-                "pglab has no wrapper that flattens this space")
-        raise ValueError(f"{algo} needs a flat vector observation, a 1-D Box; "
-                         f"{env_name(env)} has {obs}: {hint}.")
+    if isinstance(obs, spaces.Box) and len(obs.shape) == 1 and obs.shape[0] >= 1:
+        return
+    name = env_name(env)
+    problem = None
+    if isinstance(obs, spaces.Box) and len(obs.shape) > MAX_ENTRY_DIMS:
+        problem = _image_problem("it is", obs)
+    elif isinstance(obs, (spaces.Dict, spaces.Tuple)):
+        problem = _structure_problem(obs)
+        if problem is None:   # an env pglab's make_env did not make
+            raise ValueError(f"{algo} needs a flat vector observation; {name} has {obs}, "
+                             f"which pglab flattens: make the env with pglab.envs.make_env "
+                             f"(it wraps such spaces in gymnasium.wrappers.FlattenObservation, "
+                             f"one-hot for the Discrete entries).")
+    if problem is not None:
+        why, advice = problem
+        raise ValueError(
+            f"{algo} needs a flat vector observation, and {name} has {obs}: {why}. pglab's "
+            f"deep agents are MLPs over one vector; they take a 1-D Box, or a Dict or Tuple of "
+            f"Box (at most {MAX_ENTRY_DIMS}-D), Discrete and MultiBinary spaces, which pglab "
+            f"flattens with gymnasium.wrappers.FlattenObservation (one-hot for the Discrete "
+            f"entries; the run records the structure, so pglab.load_policy takes the env's "
+            f"own observations). {advice}")
+    # FlattenObservation handles these (one-hot for the discrete ones), not Graph/Text/...
+    flattenable = isinstance(obs, (spaces.Box, spaces.Discrete, spaces.MultiDiscrete,
+                                   spaces.MultiBinary))
+    hint = ("wrap the env in gymnasium.wrappers.FlattenObservation (one-hot for discrete "
+            "parts) to get one" if flattenable else
+            "pglab has no wrapper that flattens this space")
+    raise ValueError(f"{algo} needs a flat vector observation, a 1-D Box; "
+                     f"{name} has {obs}: {hint}.")
 
 
 def continuous_spec(env: gymnasium.Env, algo: str = "this agent") -> EnvSpec:
@@ -424,8 +561,9 @@ def continuous_spec(env: gymnasium.Env, algo: str = "this agent") -> EnvSpec:
 
     Raises:
         ValueError: If the observation space is not a 1-D ``Box`` (the message suggests
-            ``gymnasium.wrappers.FlattenObservation`` where it applies) or the action space
-            is not a 1-D ``Box`` of floats with finite bounds.
+            ``gymnasium.wrappers.FlattenObservation`` where it applies, and names what pglab
+            supports for images and nested spaces) or the action space is not a 1-D ``Box``
+            of floats with finite bounds.
     """
     name = env_name(env)
     check_flat_observations(env, algo)
@@ -446,4 +584,4 @@ def continuous_spec(env: gymnasium.Env, algo: str = "this agent") -> EnvSpec:
                          f"action_space is a bounded Box.")
     return EnvSpec(obs_dim=int(obs.shape[0]), act_dim=int(act.shape[0]),
                    act_low=act.low, act_high=act.high,
-                   max_episode_steps=_max_episode_steps(env))
+                   max_episode_steps=_max_episode_steps(env), flatten=flattened_structure(env))

@@ -328,7 +328,8 @@ class OffPolicyGroup:
         self.updates = updates
         self.lanes = [Lane(s, seed, d, self.agent) for s, seed, d in members]
         spaces = spaces_record(env_spec.obs_dim, env_spec.act_dim, False, env_spec.act_low,
-                               env_spec.act_high, self.lanes[0].env.action_space.dtype)
+                               env_spec.act_high, self.lanes[0].env.action_space.dtype,
+                               flatten=env_spec.flatten)
         self.run = RunGroup(self.lanes, [s.callbacks for s, _, _ in members], self.loop,
                             spec.tensorboard, "Lower the learning rates, check the env's "
                             "reward scale", spaces)

@@ -258,7 +258,7 @@ class OnPolicyGroup:
                               ActionSpec(pspec.discrete, pspec.act_dim))
         self.lanes = [Lane(spec, seed, d, pspec, one_hot is not None) for _, seed, d in members]
         spaces = spaces_record(pspec.obs_dim, pspec.act_dim, pspec.discrete, pspec.act_low,
-                               pspec.act_high, self.lanes[0].act_dtype, one_hot)
+                               pspec.act_high, self.lanes[0].act_dtype, one_hot, pspec.flatten)
         self.run = RunGroup(self.lanes, [spec.callbacks] * len(self.lanes), self.loop,
                             spec.tensorboard, "Lower the learning rate or max_kl, check the "
                             "env's reward scale", spaces)
