@@ -1,15 +1,23 @@
 """The off-policy host loop: N seeds of one config in one process, one compiled update.
 
-Per env step the host steps every seed's env, stores the transitions in each seed's replay
-buffer, samples one minibatch per seed, and makes *one* call to a jitted, seed-vmapped
-program that updates every agent and returns each seed's next collection action. All
-randomness is per seed (agent keys, replay sampling, action noise, warm-up actions, env),
-so seed s of a multi-seed run follows the same path as a single-seed run of s; only the
-floating-point rounding of batched vs unbatched kernels can differ.
+Per vector step the host steps every seed's ``n_envs`` envs (`LoopConfig.n_envs`, a sync
+vector env with SAME_STEP autoreset: an ended episode's transition keeps its real last
+observation, so a truncated one bootstraps from it), stores their transitions in each
+seed's replay buffer, samples ``gradient_steps`` minibatches per seed, and makes *one*
+call to a jitted, seed-vmapped program that updates every agent and returns each seed's
+next collection actions. The update-to-data ratio is ``gradient_steps / n_envs`` updates
+per env step; the default, one env and one update, is Fujimoto et al.'s loop (and, to the
+bit, this loop's numbers before n_envs existed). All randomness is per seed (agent keys,
+replay sampling, action noise, warm-up actions, envs), so seed s of a multi-seed run
+follows the same path as a single-seed run of s; only the floating-point rounding of
+batched vs unbatched kernels can differ.
 
-Order within a step (Fujimoto et al.'s `main.py`): act (uniformly random for the first
-``random_steps`` steps, by default ``learning_starts``), step the env, store, then train
-once ``t >= learning_starts`` (`OffPolicyGroup.step`).
+Order within a vector step (Fujimoto et al.'s `main.py`): act (uniformly random while the
+step's first env step is below ``random_steps``, by default ``learning_starts``), step the
+envs, store, then train once the step's last transition has index ``>= learning_starts``
+(`OffPolicyGroup.step`). Budgets, warm-up and intervals count env steps; the budget rounds
+up to whole vector steps, and a log row, evaluation or checkpoint happens at the vector
+step that reaches a multiple of its interval.
 Evaluations run every ``eval_every`` steps (and at step 0) on separate envs whose episodes
 are seeded with ``seed + eval_seed_offset`` at each evaluation, with the noiseless policy.
 Where the jitted calls run (one CPU, or an update thread beside the envs) is
@@ -24,15 +32,18 @@ import functools
 from pathlib import Path
 from typing import Any, Sequence
 
+import gymnasium
 import jax
 import jax.numpy as jnp
 import numpy as np
+from gymnasium.vector import AutoresetMode
 
 from pglab.agents import ALGORITHMS
 from pglab.data import ObsNormalizer, ReplayBuffer
 from pglab.data.normalize import norm_from_json, norm_to_json
 from pglab.envs import continuous_spec, make_env
 from pglab.envs.state import env_state, restore_env_state
+from pglab.envs.vector import true_next_obs
 from pglab.exploration import rng_from_json, rng_state_to_json
 from pglab.progress import training_progress
 from pglab.training.checkpoint import CheckpointError
@@ -44,7 +55,7 @@ from pglab.training.spec import RunSpec, run_dirs
 from pglab.training.update_thread import Updates, placed_updates
 
 __all__ = ["train", "train_batch", "batch_key", "programs", "Programs", "shared_config",
-           "Lane", "OffPolicyGroup"]
+           "Lane", "SubEnvNoise", "OffPolicyGroup"]
 
 
 # ---------------------------------------------------------------------------------------
@@ -161,62 +172,114 @@ def _programs(algo: str, cfg: Any, obs_dim: int, act_dim: int) -> Programs:
 # per-seed host state
 
 
+class SubEnvNoise:
+    """A lane's action noise: one process per sub-env (OU noise remembers its episode, so
+    each sub-env's restarts with that sub-env's episodes). Sub-env 0's process is seeded as
+    a one-env run's, the others with [seed, i]: streams no other lane or sub-env draws."""
+
+    def __init__(self, processes: list):
+        self.processes = processes
+
+    @property
+    def sigma(self) -> np.ndarray:
+        return self.processes[0].sigma   # every sub-env follows the lane's config
+
+    def sample(self) -> np.ndarray:
+        """One noise vector per sub-env, [n_envs, act_dim]."""
+        return np.stack([p.sample() for p in self.processes])
+
+    def reset(self, i: int) -> None:
+        self.processes[i].reset()
+
+    def state_dict(self) -> list[dict]:
+        return [{k: (np.asarray(v).tolist() if isinstance(v, np.ndarray) else v)
+                 for k, v in p.state_dict().items()} for p in self.processes]
+
+    def load_state_dict(self, states: list[dict]) -> None:
+        for p, d in zip(self.processes, states, strict=True):
+            p.load_state_dict({k: (np.asarray(v) if isinstance(v, list) else v)
+                               for k, v in d.items()})
+
+
 class Lane:
-    """What the host keeps for one seed: envs, normaliser, buffer, noise, counters, logs."""
+    """What the host keeps for one seed: its ``n_envs`` envs (a SAME_STEP vector env of
+    `make_env` envs), normaliser, buffer, noise, counters, logs. Observations and actions
+    carry a sub-env axis, [n_envs, ...]."""
 
     def __init__(self, spec: RunSpec, seed: int, run_dir: Path, agent):
         loop = spec.loop
-        self.seed, self.run_dir = seed, run_dir
-        self.env = make_env(spec.env_id, seed, max_episode_steps=loop.max_episode_steps)
-        self.spec = continuous_spec(self.env, spec.algo.upper())
+        self.seed, self.run_dir, self.n_envs = seed, run_dir, loop.n_envs
+        # Sub-env i is make_env(env_id, seed + i), wrappers and all, reset with seed + i
+        # (gymnasium's vector seeding): sub-env 0 is exactly a one-env run's env, and each
+        # snapshots as one (`pglab.envs.state`). SAME_STEP: `true_next_obs` (as on-policy).
+        self.vec = gymnasium.vector.SyncVectorEnv(
+            [functools.partial(make_env, spec.env_id, seed + i,
+                               max_episode_steps=loop.max_episode_steps)
+             for i in range(self.n_envs)], autoreset_mode=AutoresetMode.SAME_STEP)
+        self.spec = continuous_spec(self.vec.envs[0], spec.algo.upper())
         self.eval_env = make_env(spec.env_id, seed + loop.eval_seed_offset,
-                                 max_episode_steps=loop.max_episode_steps)
-        # Updated on every observation the env returns (resets too), as gymnasium's
+                                 max_episode_steps=loop.max_episode_steps,
+                                 render_mode=spec.eval_render_mode)
+        # Updated on every observation the envs return (resets too), as gymnasium's
         # NormalizeObservation was; None: raw observations.
         self.obs_norm = ObsNormalizer.wrapper_compatible(self.spec.obs_dim) \
             if loop.normalize_obs else None
         self.buffer = ReplayBuffer(self.spec.obs_dim, self.spec.act_dim,
                                    loop.buffer_size, seed=seed)
-        self.noise = agent.action_noise(seed + 1, spec.agent)
+        noise = [agent.action_noise(seed + 1 if i == 0 else [seed + 1, i], spec.agent)
+                 for i in range(self.n_envs)]
+        self.noise = None if noise[0] is None else SubEnvNoise(noise)
         self.rng = np.random.default_rng([seed, 2])   # warm-up actions
-        self.obs = self.observe(self.env.reset(seed=seed)[0])
+        self.obs = self.observe(self.vec.reset(seed=seed)[0])
         self.episodes = 0
         self.recent_returns: collections.deque = collections.deque(maxlen=10)
         self.recent_lengths: collections.deque = collections.deque(maxlen=10)
         self.low = self.spec.act_low.astype(np.float64)
         self.half_range = (self.spec.act_high.astype(np.float64) - self.low) / 2.0
+        self.act_dtype = self.vec.single_action_space.dtype
         self.eval_log = CSVLog(run_dir / "eval.csv", EVAL_COLUMNS)
         self.train_log = CSVLog(run_dir / "train.csv", TRAIN_COLUMNS)
         self.resumed_fresh_episode = False
 
     def observe(self, raw: np.ndarray) -> np.ndarray:
-        """An observation the env returned, as the agent and the buffer see it."""
+        """Observations the envs returned, [k, obs_dim], as the agent and the buffer see
+        them."""
         if self.obs_norm is None:
             return raw
-        self.obs_norm.update(raw[None])
+        self.obs_norm.update(raw)
         return self.obs_norm(raw)
 
     def to_env(self, action: np.ndarray) -> np.ndarray:
         return (self.low + (action.astype(np.float64) + 1.0) * self.half_range).astype(
-            self.env.action_space.dtype)
+            self.act_dtype)
 
-    def step(self, action: np.ndarray) -> bool:
-        """Step with a normalised action, store the transition; True if an episode ended."""
-        next_obs, reward, terminated, truncated, info = self.env.step(self.to_env(action))
-        if self.obs_norm is not None:
-            next_obs = self.observe(next_obs)
-        self.buffer.add(self.obs, action, reward, next_obs, terminated, truncated)
-        if terminated or truncated:
-            self.episodes += 1
-            if "episode" in info:
-                self.recent_returns.append(float(info["episode"]["r"]))
-                self.recent_lengths.append(int(info["episode"]["l"]))
-            self.obs = self.observe(self.env.reset()[0])
-            if self.noise is not None:
-                self.noise.reset()
-            return True
+    def random_actions(self) -> np.ndarray:
+        """Uniform warm-up actions, [n_envs, act_dim] (a one-env run draws the same row)."""
+        return self.rng.uniform(-1.0, 1.0, (self.n_envs, self.spec.act_dim))
+
+    def step(self, action: np.ndarray) -> np.ndarray:
+        """Step every sub-env with normalised actions [n_envs, act_dim] and store the n_envs
+        transitions, in sub-env order; returns which sub-envs' episodes ended ([n_envs]:
+        those have been reset, and their next action starts a new episode)."""
+        raw_next, reward, terminated, truncated, info = self.vec.step(self.to_env(action))
+        done = terminated | truncated
+        # An ended episode's real last observation, not the next episode's first: a
+        # truncated episode bootstraps from it (SAME_STEP autoreset keeps it in info).
+        next_obs = self.observe(true_next_obs(raw_next, info, done))
+        self.buffer.add_batch(self.obs, action, reward, next_obs, terminated, truncated)
+        if done.any():
+            final = info["final_info"]
+            for i in np.flatnonzero(done):
+                self.episodes += 1
+                if "episode" in final and final["_episode"][i]:
+                    self.recent_returns.append(float(final["episode"]["r"][i]))
+                    self.recent_lengths.append(int(final["episode"]["l"][i]))
+                if self.noise is not None:
+                    self.noise.reset(i)
+            next_obs = np.array(next_obs, copy=True)
+            next_obs[done] = self.observe(raw_next[done])   # the new episodes' first
         self.obs = next_obs
-        return False
+        return done
 
     # -- evaluation (pglab.training.evaluation.EvalLane) ------------------------------------
 
@@ -229,43 +292,47 @@ class Lane:
     # -- checkpoint state of the host side ------------------------------------------------
 
     def host_state(self) -> dict:
-        noise = None
-        if self.noise is not None:
-            noise = {k: (np.asarray(v).tolist() if isinstance(v, np.ndarray) else v)
-                     for k, v in self.noise.state_dict().items()}
+        envs = [env_state(e) for e in self.vec.envs]
         return {"obs": np.asarray(self.obs, np.float64).tolist(), "episodes": self.episodes,
                 "recent_returns": list(self.recent_returns),
                 "recent_lengths": list(self.recent_lengths),
-                "warmup_rng": rng_state_to_json(self.rng), "noise": noise,
-                "env_state": env_state(self.env),
+                "warmup_rng": rng_state_to_json(self.rng),
+                "noise": None if self.noise is None else self.noise.state_dict(),
+                "env_states": None if any(e is None for e in envs) else envs,
                 "obs_normalization": None if self.obs_norm is None
                 else norm_to_json(self.obs_norm.moments())}
 
     def load_host_state(self, d: dict, step: int) -> None:
+        """Restore `host_state`'s ``d``, or a checkpoint from before n_envs (one env, its
+        ``env_state``, ``noise`` and ``obs`` unbatched)."""
         self.episodes = int(d["episodes"])
         self.recent_returns.extend(d["recent_returns"])
         self.recent_lengths.extend(d["recent_lengths"])
         self.rng = rng_from_json(d["warmup_rng"])
-        if self.noise is not None and d["noise"] is not None:
-            self.noise.load_state_dict({k: (np.asarray(v) if isinstance(v, list) else v)
-                                        for k, v in d["noise"].items()})
+        noise = d["noise"]
+        if self.noise is not None and noise is not None:
+            self.noise.load_state_dict(noise if isinstance(noise, list) else [noise])
         if self.obs_norm is not None and d["obs_normalization"] is not None:
             self.obs_norm.set_moments(norm_from_json(d["obs_normalization"]))
-        if d["env_state"] is not None:
-            restore_env_state(self.env, d["env_state"])
-            self.obs = np.asarray(d["obs"], dtype=self.obs.dtype)
+        envs = d["env_states"] if "env_states" in d else \
+            None if d["env_state"] is None else [d["env_state"]]
+        if envs is not None:
+            for e, st in zip(self.vec.envs, envs, strict=True):
+                restore_env_state(e, st)
+            self.obs = np.asarray(d["obs"], dtype=self.obs.dtype).reshape(self.obs.shape)
         else:
-            # The env cannot be restored mid-episode: start a fresh, deterministically seeded
-            # episode. The stored transitions and the agent are exact; only the unfinished
-            # episode is lost (recorded in the run's train.csv as a jump in `episodes`).
+            # Some env cannot be restored mid-episode: start fresh, deterministically seeded
+            # episodes. The stored transitions and the agent are exact; only the unfinished
+            # episodes are lost (recorded in the run's train.csv as a jump in `episodes`).
             self.obs = self.observe(
-                self.env.reset(seed=int(self.seed * 1_000_003 + step) % 2 ** 31)[0])
+                self.vec.reset(seed=int(self.seed * 1_000_003 + step) % 2 ** 31)[0])
             if self.noise is not None:
-                self.noise.reset()
+                for i in range(self.n_envs):
+                    self.noise.reset(i)
             self.resumed_fresh_episode = True
 
     def close(self) -> None:
-        self.env.close()
+        self.vec.close()
         self.eval_env.close()
 
 
@@ -315,6 +382,11 @@ def train_batch(specs: Sequence[RunSpec], quiet: bool = False) -> list[list[dict
                              OffPolicyGroup(members, start, env_spec, updates).train(quiet))
 
 
+def reaches(t: int, n: int, every: int) -> bool:
+    """Whether env steps (t, n] pass a multiple of ``every`` (with one env: n % every == 0)."""
+    return n // every > t // every
+
+
 class OffPolicyGroup:
     """Lanes resumed from the same step, trained together: the agents' stacked states, the
     next collection actions, and the update in flight (`Updates`)."""
@@ -328,7 +400,7 @@ class OffPolicyGroup:
         self.updates = updates
         self.lanes = [Lane(s, seed, d, self.agent) for s, seed, d in members]
         spaces = spaces_record(env_spec.obs_dim, env_spec.act_dim, False, env_spec.act_low,
-                               env_spec.act_high, self.lanes[0].env.action_space.dtype,
+                               env_spec.act_high, self.lanes[0].act_dtype,
                                flatten=env_spec.flatten)
         self.run = RunGroup(self.lanes, [s.callbacks for s, _, _ in members], self.loop,
                             spec.tensorboard, "Lower the learning rates, check the env's "
@@ -336,11 +408,17 @@ class OffPolicyGroup:
         self.states = self.progs.init_states([lane.seed for lane in self.lanes],
                                              [s.agent for s, _, _ in members])
         self.update_count = 0
-        self.pending_action: np.ndarray | None = None   # each lane's next policy action
+        # each lane's next policy actions, [lanes, n_envs, act_dim]
+        self.pending_action: np.ndarray | None = None
         self.metrics: dict[str, Any] = {}               # of the latest update
         n_lanes, g, batch_size = len(self.lanes), self.loop.gradient_steps, \
             spec.agent.batch_size
-        self.done = np.zeros(n_lanes, bool)
+        n = self.n_envs = self.loop.n_envs
+        self.done = np.zeros((n_lanes, n), bool)        # which sub-envs' episodes just ended
+        # Env steps: the budget in whole vector steps of n_envs; the first vector step whose
+        # last transition has index >= learning_starts trains (with n_envs = 1: t >= it).
+        self.total_steps = -(-self.loop.steps // n) * n
+        self.first_update = -(-max(self.loop.learning_starts - n + 1, 0) // n)
         # Two minibatch arrays, used in turn: an update may still be reading one while the
         # host samples the next into the other.
         self.packed_pair = [np.empty((n_lanes, g * batch_size,
@@ -355,6 +433,10 @@ class OffPolicyGroup:
 
     def resume(self, start: int) -> None:
         """Continue from every lane's checkpoint at ``start``."""
+        if start % self.n_envs:
+            raise CheckpointError(f"checkpoint step {start} is not a whole number of vector "
+                                  f"steps of n_envs={self.n_envs}")
+
         def restore(lane: Lane, ckpt: Path, host: dict) -> None:
             try:
                 lane.buffer = ReplayBuffer.load(ckpt / "replay.npz")
@@ -367,27 +449,38 @@ class OffPolicyGroup:
         self.run.truncate(start)
         self.update_count = int(hosts[0]["update_count"])
         if hosts[0]["pending_action"] is not None:
-            self.pending_action = np.asarray([h["pending_action"] for h in hosts], np.float32)
+            self.pending_action = np.asarray([h["pending_action"] for h in hosts], np.float32
+                                             ).reshape(len(self.lanes), self.n_envs, -1)
             if any(lane.resumed_fresh_episode for lane in self.lanes):
                 self.act_afresh()   # the stored actions were for the lost episodes
         self.run.start_clock(start, float(hosts[0]["wall_time"]))
 
     def act_afresh(self) -> None:
         """The policy's actions for observations that start episodes (no update)."""
-        obs = np.stack([lane.obs for lane in self.lanes]).astype(np.float32)
-        self.states, action, _ = self.progs.step(self.states, None, obs,
+        self.states, action, _ = self.progs.step(self.states, None, self.agent_obs(),
                                                  np.ones(len(self.lanes), bool), (),
                                                  np.bool_(False))
-        self.pending_action = np.asarray(action)
+        self.pending_action = self.host_actions(action)
+
+    def agent_obs(self) -> np.ndarray:
+        """Every lane's observations as the programs take them: [lanes, n_envs, obs_dim],
+        or [lanes, obs_dim] with one env (the shapes, kernels and numbers of a one-env
+        loop)."""
+        obs = np.stack([lane.obs for lane in self.lanes]).astype(np.float32)
+        return obs[:, 0] if self.n_envs == 1 else obs
+
+    def host_actions(self, action: Any) -> np.ndarray:
+        """The programs' actions as [lanes, n_envs, act_dim]."""
+        return np.asarray(action).reshape(len(self.lanes), self.n_envs, self.act_dim)
 
     # -- the algorithm box ------------------------------------------------------------------
 
     def collect(self, t: int) -> np.ndarray:
-        """Each lane's action at step ``t``: uniform during warm-up, else the policy's
-        (computed by the previous update) plus the lane's action noise."""
+        """Each lane's actions [n_envs, act_dim] for the vector step from env step ``t``:
+        uniform during warm-up, else the policy's (computed by the previous update) plus the
+        lane's action noise."""
         if t < self.random_steps or self.pending_action is None:
-            return np.stack([lane.rng.uniform(-1.0, 1.0, self.act_dim)
-                             for lane in self.lanes]).astype(np.float32)
+            return np.stack([lane.random_actions() for lane in self.lanes]).astype(np.float32)
         actions = self.pending_action
         if self.lanes[0].noise is not None:
             actions = np.clip(actions + np.stack([lane.noise.sample() for lane in self.lanes]),
@@ -395,15 +488,16 @@ class OffPolicyGroup:
         return actions
 
     def step(self, t: int) -> None:
-        """Env step ``t`` of every lane: collect → store (in `Lane.step`) → update."""
+        """The vector step of every lane from env step ``t`` (env steps t to t + n_envs - 1):
+        collect → store (in `Lane.step`) → ``gradient_steps`` updates, every ``train_freq``
+        vector steps once learning has started."""
         actions = self.collect(t)
         done = self.done
         for i, lane in enumerate(self.lanes):
             done[i] = lane.step(actions[i])
-        loop = self.loop
-        train_now = t >= loop.learning_starts and \
-            (t - loop.learning_starts) % loop.train_freq == 0
-        if train_now or (self.random_steps <= t + 1 < loop.steps):
+        v = t // self.n_envs - self.first_update
+        train_now = v >= 0 and v % self.loop.train_freq == 0
+        if train_now or (self.random_steps <= t + self.n_envs < self.total_steps):
             self.update(t, train_now)
 
     def update(self, t: int, train_now: bool) -> None:
@@ -420,22 +514,28 @@ class OffPolicyGroup:
             for i, lane in enumerate(lanes):
                 lane.buffer.sample_packed(g * batch_size, out=packed[i])
             batch = packed.reshape(len(lanes), g, batch_size, -1)
-            adapt = agent.uses_param_noise and (t + 1) % agent.adapt_every == 0
+            # every adapt_every env steps (at the vector step that reaches a multiple)
+            adapt = agent.uses_param_noise and \
+                (t + self.n_envs) // agent.adapt_every > t // agent.adapt_every
             self.update_count += g
         # numpy, not jnp.asarray: jit converts numpy arguments on its C++ path,
         # while jnp.asarray is an eager op (~100 µs in jax 0.10) — per env step.
-        next_obs = np.stack([lane.obs for lane in lanes]).astype(np.float32)
+        next_obs = self.agent_obs()
         self.settle()
         if train_now and agent.critic_step_keeps_policy and not any(flags) and not (
                 agent.uses_param_noise and (adapt or self.done.any())):
             # The update leaves the policy as it is: act first, and let the update run
             # while the host steps the envs with that action.
-            self.pending_action = np.asarray(progs.explore_action(self.states, next_obs))
+            self.pending_action = self.host_actions(progs.explore_action(self.states,
+                                                                         next_obs))
             self.updates.begin(progs.critic_step, self.states, batch, flags)
         else:
+            # A lane's parameter-noise perturbation (one per seed) is redrawn when any of
+            # its sub-envs starts an episode.
             self.states, action, metrics = self.updates.run(
-                progs.step, self.states, batch, next_obs, self.done, flags, np.bool_(adapt))
-            self.pending_action = np.asarray(action)
+                progs.step, self.states, batch, next_obs, self.done.any(axis=1), flags,
+                np.bool_(adapt))
+            self.pending_action = self.host_actions(action)
             self.metrics.update(metrics)
 
     def settle(self) -> None:
@@ -480,13 +580,14 @@ class OffPolicyGroup:
         desc = f"{self.spec.algo} {self.spec.env_id} seeds {seeds}"
         if self.n_specs > 1:
             desc = f"{self.spec.algo} {self.spec.env_id} {len(self.lanes)} lanes"
-        with training_progress(desc, loop.steps, start, quiet) as progress:
-            for t in range(start, loop.steps):
+        total, n_envs = self.total_steps, self.n_envs
+        with training_progress(desc, total, start, quiet) as progress:
+            for t in range(start, total, n_envs):
                 self.step(t)
-                n = t + 1
-                log_now, eval_now = n % loop.log_every == 0, n % loop.eval_every == 0
-                checkpoint_now = n % loop.checkpoint_interval == 0
-                last = n == loop.steps
+                n = t + n_envs
+                log_now, eval_now = reaches(t, n, loop.log_every), reaches(t, n, loop.eval_every)
+                checkpoint_now = reaches(t, n, loop.checkpoint_interval)
+                last = n == total
                 if log_now or eval_now or checkpoint_now or last:
                     self.settle()
                 if log_now or last:
@@ -503,7 +604,7 @@ class OffPolicyGroup:
                 progress(n, eval=run.last_eval)
                 if stops.all_stopped():
                     break
-        summaries = run.finish(loop.steps, update_count=self.update_count)
+        summaries = run.finish(total, update_count=self.update_count)
         for lane in self.lanes:
             lane.close()
         return summaries
