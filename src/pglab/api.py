@@ -77,7 +77,9 @@ def train(algo: str, env: str, *, out: str | Path, steps: int | None = None,
           config: Mapping[str, Any] | str | Path | None = None,
           eval_every: int | None = None, eval_episodes: int | None = None,
           callbacks: Iterable[Callable[[dict], bool | None]] = (), quiet: bool = False,
-          tensorboard: bool = False, cpu: str = "auto") -> list[Run]:
+          tensorboard: bool = False, cpu: str = "auto",
+          wandb: str | Mapping[str, Any] | None = None, video_every: int | None = None
+          ) -> list[Run]:
     """Train ``algo`` on ``env`` for each seed; what ``pglab train`` does with these options.
 
     Args:
@@ -95,8 +97,8 @@ def train(algo: str, env: str, *, out: str | Path, steps: int | None = None,
         config: agent and loop settings — a dict (flat keys, ``agent.x``/``loop.x`` keys or
             ``agent:``/``loop:`` sub-mappings; `default_config` lists them) or the path of
             a YAML file of the same (``--config``).
-        eval_every, eval_episodes: the evaluation protocol (default every 10 000 steps over
-            10 episodes).
+        eval_every: evaluate every this many env steps (default 10 000).
+        eval_episodes: episodes per evaluation (default 10).
         callbacks: callables ``f(event) -> bool | None`` told of each evaluation and log
             row: ``event = {"kind": "eval" | "log", "step", "row", "run"}``; returning True
             stops that seed's run cleanly (checkpoint, and ``done.json`` with
@@ -104,6 +106,10 @@ def train(algo: str, env: str, *, out: str | Path, steps: int | None = None,
             training in this process (no per-core seed groups).
         quiet: no progress bar.
         tensorboard: also write TensorBoard scalars.
+        wandb: also log to Weights & Biases (``--wandb``): a project name, or
+            ``{"project": ..., "group": ...}``; one W&B run per seed, resumed with the run.
+        video_every: film the first episode of every N-th evaluation to RUN/videos/
+            (``--video-every``).
         cpu: CPU placement (``--cpu``: auto, one, none, N or N,M).
 
     Returns:
@@ -123,7 +129,8 @@ def train(algo: str, env: str, *, out: str | Path, steps: int | None = None,
                               seeds=tuple(int(s) for s in seeds) if seeds is not None else (),
                               preset=preset, config_file=file, config=settings,
                               eval_every=eval_every, eval_episodes=eval_episodes,
-                              tensorboard=tensorboard, cpu=cpu, hyperparams=hyperparams)
+                              tensorboard=tensorboard, cpu=cpu, hyperparams=hyperparams,
+                              wandb=wandb, video_every=video_every)
     except ValueError as e:
         raise ConfigError(str(e)) from None
     idle = idle_warmup(spec.loop)

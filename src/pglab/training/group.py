@@ -9,8 +9,8 @@ train together as one *group*: one vmapped program steps them all. Both loops
   holding states in the programs' raw form (`key_codec`) stacked over lanes
   (`stack_lanes`, `index_lane`),
 * and write what a run directory receives through one `RunGroup`: evaluation and log rows
-  (CSV, callbacks, then the trackers of `pglab.training.tracking`: TensorBoard, W&B),
-  evaluation videos, NaN checks, checkpoints, and done.json.
+  (CSV, then the trackers of `pglab.training.tracking`: TensorBoard, W&B, then the
+  callbacks), evaluation videos, NaN checks, checkpoints, and done.json.
 
 The loops themselves (`pglab.training.offpolicy`, `pglab.training.onpolicy`) keep only
 what differs: how a lane collects experience and how the agent learns from it.
@@ -259,9 +259,9 @@ class RunGroup:
     callback's True stops its lane), each row to the CSV, then to the lane's trackers
     (`pglab.training.tracking`: TensorBoard when ``tensorboard``, and what `train_pending`
     opened for the run, W&B), then to its callbacks; the trackers come first, so that W&B
-    holds every row the CSV does even when a callback raises. A run with ``video_every`` has its eval env
-    wrapped in `EvalVideo`: the first episode of every N-th evaluation goes to
-    RUN/videos/, then to the trackers. ``wall_time`` counts on from a resumed checkpoint's.
+    holds every row the CSV does even when a callback raises. A run with ``video_every``
+    has its eval env wrapped in `EvalVideo`: the first episode of every N-th evaluation
+    goes to RUN/videos/, then to the trackers. ``wall_time`` counts on from a resumed checkpoint's.
     """
 
     def __init__(self, lanes: Sequence[Lane], callbacks: Sequence[Sequence[Callable]],

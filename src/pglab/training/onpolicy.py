@@ -111,7 +111,8 @@ class Lane:
         self.vec = make_vec_env(spec.env_id, cfg.n_envs, vectorization=loop.vectorization,
                                 max_episode_steps=loop.max_episode_steps, one_hot=one_hot)
         self.eval_env = make_env(spec.env_id, seed + loop.eval_seed_offset,
-                                 max_episode_steps=loop.max_episode_steps)
+                                 max_episode_steps=loop.max_episode_steps,
+                                 render_mode=spec.eval_render_mode)
         if one_hot:
             self.eval_env = FlattenObservation(self.eval_env)
         self.obs_norm = ObsNormalizer(pspec.obs_dim, cfg.obs_clip, cfg.on("obs_normalization"))
