@@ -144,6 +144,17 @@ def test_bad_wandb_options_are_one_message_and_no_directory(capsys, tmp_path, ar
     assert needle in capsys.readouterr().err and not out.exists()
 
 
+def test_pglab_train_checks_its_wandb_and_video_arguments(tmp_path):
+    import pglab
+
+    for kw, needle in [({"wandb": {"project": "p", "grp": "g"}}, "expected a mapping"),
+                       ({"wandb": 3}, "expected a W&B project name"),
+                       ({"video_every": 0}, "--video-every must be a positive number")]:
+        with pytest.raises(pglab.ConfigError, match=needle):
+            pglab.train("a2c", "CartPole-v1", out=tmp_path / "run", steps=64, **kw)
+    assert not (tmp_path / "run").exists()
+
+
 SWEEP = textwrap.dedent("""\
     name: tiny
     envs: [CartPole-v1]
