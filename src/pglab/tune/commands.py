@@ -17,8 +17,8 @@ class Tune:
     spec: tyro.conf.Positional[Path]
     """The tune spec (YAML; format in pglab/tune/spec.py), e.g. studies/tune_ppo_cartpole.yaml."""
     trials: int
-    """Trials the study holds when done (every state counts; a rerun adds only the missing
-    ones and first resumes an interrupted trial). Required."""
+    """Trials the study holds when done (every state but enqueued counts; a rerun adds only
+    the missing ones and first resumes an interrupted trial). Required."""
     sampler: Literal["tpe", "random", "grid"] = "tpe"
     """Optuna's sampler: TPE, uniform random, or the grid of a finite search space."""
     pruner: Literal["median", "halving", "none"] = "median"
@@ -58,15 +58,18 @@ def tune(cfg: Tune) -> int:
     # Optuna logs every trial at INFO; pglab prints its own line per trial.
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     storage = tune_study.prepare(spec, out, cfg.storage)
-    study, _ = tune_study.open_study(spec, storage, cfg.sampler, cfg.pruner, cfg.seed)
+    opened = tune_study.open_study(spec, storage, cfg.sampler, cfg.pruner, cfg.seed)
+    study = opened[0]
     tune_study.check_study(spec, study)
     tune_study.study_reference(spec, study)
     c, sw = spec.config, spec.sweep
+    begun = tuple(s for s in optuna.trial.TrialState if s != optuna.trial.TrialState.WAITING)
     print(f"tune {spec.name!r} → {out}: {c.algo}{' preset ' + c.preset if c.preset else ''}"
           f"{' hyperparams ' + c.hyperparams if c.hyperparams else ''} on "
           f"{', '.join(sw.envs)}, seeds {', '.join(map(str, sw.seeds))}, {sw.steps:,} steps; "
           f"search {', '.join(p.name for p in spec.search)}; {trials} trials "
-          f"({len(study.get_trials(deepcopy=False))} in the study), sampler {cfg.sampler}, "
+          f"({len(study.get_trials(deepcopy=False, states=begun))} begun), sampler "
+          f"{cfg.sampler}, "
           f"pruner {cfg.pruner}, {cfg.workers} worker{'s' * (cfg.workers != 1)}",
           file=sys.stderr, flush=True)
     _, loop = spec.resolve({}, sw.envs[0])
@@ -75,8 +78,7 @@ def tune(cfg: Tune) -> int:
         print(f"  warning: {idle}", file=sys.stderr)
     worker = tune_study.Worker(str(cfg.spec), str(out), storage, trials, cfg.sampler,
                                cfg.pruner, cfg.seed, 0, "auto", cfg.quiet)
-    tune_study.run_workers(worker, cfg.workers)
-    study, _ = tune_study.open_study(spec, storage, cfg.sampler, cfg.pruner, cfg.seed)
+    tune_study.run_workers(worker, cfg.workers, spec, opened)
     done = [t for t in study.get_trials(deepcopy=False)
             if t.state == optuna.trial.TrialState.COMPLETE]
     if done:

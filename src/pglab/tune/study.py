@@ -23,8 +23,9 @@ its holder dies) while it runs. A process that starts takes, under ``OUT/lock``,
 trial of this directory whose lock nobody holds — its process died — and continues it as
 the same Optuna trial (same number, same parameters, the reported steps kept): its run
 directories resume from their checkpoints (`pglab.training`), so no step is duplicated.
-Only when there is none does it ask Optuna for a new trial, while the study holds fewer
-than ``--trials`` trials (every state counts, so a rerun never adds more).
+Only when there is none does it ask Optuna for a new trial (an enqueued one first), while
+the study holds fewer than ``--trials`` begun trials (every state but WAITING counts, so a
+rerun never adds more).
 """
 
 from __future__ import annotations
@@ -321,7 +322,10 @@ def claim(study: Any, storage: Any, out: Path, n_trials: int
             except RunLocked:
                 continue   # a live process runs it
             return _continued(study, storage, ft.number), lock, True
-        if len(study.get_trials(deepcopy=False)) >= n_trials:
+        # Enqueued (WAITING) trials are what ask() hands out first: they count once asked.
+        begun = [t for t in study.get_trials(deepcopy=False)
+                 if t.state != optuna.trial.TrialState.WAITING]
+        if len(begun) >= n_trials:
             return None
         trial = study.ask()
         d = trial_dir(out, trial.number)
@@ -459,13 +463,17 @@ def run_trial(study: Any, trial: Any, tune: TuneSpec, out: Path, reference: dict
     return "complete"
 
 
-def work(w: Worker) -> int:
-    """One worker's loop: claim, run, tell, until no trial is left; returns trials run."""
+def work(w: Worker, tune: TuneSpec | None = None, opened: tuple[Any, Any] | None = None
+         ) -> int:
+    """One worker's loop: claim, run, tell, until no trial is left; returns trials run.
+    ``tune`` and ``opened`` (`open_study`'s study and storage) spare a worker in this
+    process reading the spec and connecting again."""
     from pglab.tune.spec import load_tune
 
-    tune = load_tune(w.spec_path)
+    tune = tune or load_tune(w.spec_path)
     out = Path(w.out)
-    study, storage = open_study(tune, w.storage, w.sampler, w.pruner, w.seed, w.index)
+    study, storage = opened or open_study(tune, w.storage, w.sampler, w.pruner, w.seed,
+                                          w.index)
     reference = study_reference(tune, study)
     n = 0
     while True:
@@ -496,12 +504,13 @@ def _worker_main(w: Worker, cpu: int | None, parent: int) -> None:
     work(w)
 
 
-def run_workers(w: Worker, workers: int) -> None:
-    """``workers`` == 1: `work` in this process; more: that many spawned processes, each
-    pinned to its own CPU, sharing the study (a killed one's trial is resumed by the next
-    claim). Raises if a worker failed."""
+def run_workers(w: Worker, workers: int, tune: TuneSpec | None = None,
+                opened: tuple[Any, Any] | None = None) -> None:
+    """``workers`` == 1: `work` in this process (with ``tune`` and ``opened``, if given);
+    more: that many spawned processes, each pinned to its own CPU, sharing the study (a
+    killed one's trial is resumed by the next claim). Raises if a worker failed."""
     if workers == 1:
-        work(w)
+        work(w, tune, opened)
         return
     import dataclasses
 
