@@ -76,6 +76,14 @@ def test_spec_errors_name_the_file_line_and_key(tmp_path, capsys):
     assert "Traceback" not in err and not (tmp_path / "never").exists()
 
 
+def test_without_optuna_the_error_names_the_extra(monkeypatch):
+    from pglab.tune.study import require_optuna
+
+    monkeypatch.setitem(sys.modules, "optuna", None)   # what a missing package imports as
+    with pytest.raises(ValueError, match=r"needs Optuna: pip install 'pglab\[tune\]'"):
+        require_optuna()
+
+
 def test_several_envs_are_normalised_by_a_fixed_reference_range():
     two = SPEC.replace("envs: [CartPole-v1]", "envs: [CartPole-v1, Acrobot-v1]")
     tune = parse_tune(two, "t.yaml")
@@ -111,6 +119,10 @@ def _eval_steps(run_dir):
     return [int(r["step"]) for r in _eval_rows(run_dir)]
 
 
+# Every trial's lr is the same (one compile), which Optuna's importances and slice plot
+# note; the report must still be written.
+@pytest.mark.filterwarnings("ignore:Target and region quantiles:UserWarning",
+                            "ignore:Attempting to set identical low and high:UserWarning")
 def test_a_killed_study_resumes_its_trial_then_prunes_and_reports(tmp_path):
     spec = tmp_path / "tiny.yaml"
     spec.write_text(SPEC)

@@ -18,7 +18,7 @@ class Tune:
     """The tune spec (YAML; format in pglab/tune/spec.py), e.g. studies/tune_ppo_cartpole.yaml."""
     trials: int
     """Trials the study holds when done (every state but enqueued counts; a rerun adds only
-    the missing ones and first resumes an interrupted trial). Required."""
+    the missing ones and first resumes an interrupted trial)."""
     sampler: Literal["tpe", "random", "grid"] = "tpe"
     """Optuna's sampler: TPE, uniform random, or the grid of a finite search space."""
     pruner: Literal["median", "halving", "none"] = "median"

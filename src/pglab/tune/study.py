@@ -314,8 +314,8 @@ def claim(study: Any, storage: Any, out: Path, n_trials: int
                                    states=(optuna.trial.TrialState.RUNNING,))
         for ft in running:
             d = trial_dir(out, ft.number)
-            if not (d / "params.json").exists():
-                continue   # another tune directory's (a shared --storage), or not begun
+            if not (d / "lock").exists():
+                continue   # another tune directory's trial (a shared --storage)
             lock = RunLock(d)
             try:
                 lock.acquire()
@@ -499,6 +499,9 @@ def _worker_main(w: Worker, cpu: int | None, parent: int) -> None:
 
     die_with(parent, parent=True)
     configure_cpu()
+    # A fresh process: the `pglab tune` command's settings (Optuna logs at WARNING only).
+    optuna = require_optuna()
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
     if cpu is not None and hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {cpu})
     work(w)
