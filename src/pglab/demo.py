@@ -1,8 +1,10 @@
-"""`pglab demo`: the main job on its embedded default.
+"""`pglab demo`: a tour of pglab in about three minutes on two cores.
 
 It runs the theory experiments and a short deep-RL comparison at a scale that finishes in a
-few minutes on 2 cores and writes their plots, tables (CSV) and a short `report.md` under
-the output directory.
+few minutes and writes their plots, tables (CSV) and a short `report.md` under the output
+directory. `DEFAULT_BUDGET` sets every section's size; `pglab demo --quick` runs the same
+sections, plots and tables on `QUICK_BUDGET`, a smoke test of the whole tour in about a
+minute whose numbers are not the demo's findings.
 """
 
 from __future__ import annotations
@@ -19,16 +21,76 @@ from pglab.progress import progress_bar, status
 
 
 @dataclass(frozen=True)
+class Budget:
+    """How much each section of the demo runs."""
+
+    exact_iters: int
+    """updates per exact method (the theorem-step and the practical-step runs)"""
+    sampled_iters: int
+    """updates per run of exact vs Monte Carlo gradients"""
+    sampled_seeds: int
+    """seeds of each Monte Carlo method"""
+    two_state_iters: int
+    """updates per run on the two-state problem"""
+    nac_iterations: int
+    """at most this many sampled-gradient steps of eNAC and of REINFORCE on the LQR"""
+    hard_chain_lengths: tuple[int, ...]
+    """chain lengths H of Li et al.'s instance, in both regimes"""
+    hard_sweep_states: tuple[float, ...]
+    """|S| of the sweep at the largest H"""
+    hard_validate: bool
+    """also check the gradient flow against discrete softmax PG"""
+    bandit_seeds: int
+    """seeds of each continuous-bandit strategy"""
+    bandit_steps: int
+    """environment steps per bandit run"""
+    offpolicy_steps: int
+    """env steps per seed of TD3 and TD3-ALD, their random warm-up included"""
+    offpolicy_warmup: int
+    """random warm-up steps before TD3's first update"""
+    offpolicy_eval_every: int
+    """env steps between evaluations of TD3 and TD3-ALD"""
+    onpolicy_steps: int
+    """env steps per seed of PPO and TRPO"""
+    onpolicy_eval_every: int
+    """env steps between evaluations of PPO and TRPO"""
+
+
+DEFAULT_BUDGET = Budget(
+    exact_iters=20_000, sampled_iters=2000, sampled_seeds=3, two_state_iters=100_000,
+    nac_iterations=100, hard_chain_lengths=(6, 8, 10),
+    hard_sweep_states=(1e7, 1e8, 1e9, 1e10, 1e11, 1e12), hard_validate=True,
+    bandit_seeds=20, bandit_steps=10_000, offpolicy_steps=5_000, offpolicy_warmup=1_000,
+    offpolicy_eval_every=1_000, onpolicy_steps=15_000, onpolicy_eval_every=5_000)
+"""What `pglab demo` runs: about three minutes on two cores."""
+
+QUICK_BUDGET = Budget(
+    exact_iters=2000, sampled_iters=200, sampled_seeds=2, two_state_iters=10_000,
+    nac_iterations=20, hard_chain_lengths=(6,), hard_sweep_states=(1e7, 1e9),
+    hard_validate=False, bandit_seeds=4, bandit_steps=1000, offpolicy_steps=600,
+    offpolicy_warmup=200, offpolicy_eval_every=200, onpolicy_steps=1024,
+    onpolicy_eval_every=512)
+"""What `pglab demo --quick` runs: every section, plot and table, in about a minute."""
+
+
+@dataclass(frozen=True)
 class Demo:
-    """Run the demo: exact methods vs their bounds, vanilla vs natural gradients on the
-    two-state problem and the LQR, eNAC vs REINFORCE on the LQR, Li et al.'s hard instance,
-    the continuous bandit, TD3 vs TD3-ALD on Pendulum and PPO vs TRPO on CartPole; plots
-    and report.md."""
+    """Run the demo: exact methods vs their bounds (at their theorems' step sizes and at a
+    practical one), vanilla vs natural gradients on the two-state problem and the LQR, eNAC
+    vs REINFORCE on the LQR, Li et al.'s hard instance, the continuous bandit, TD3 vs
+    TD3-ALD on Pendulum and PPO vs TRPO on CartPole; plots, tables and report.md."""
 
     out: Path = Path("demo-output")
     """output directory for plots, tables and report.md"""
     quiet: bool = False
     """no progress display"""
+    quick: bool = False
+    """every section on a small budget (about a minute): checks that the tour runs; its
+    numbers are not the demo's results"""
+
+    @property
+    def budget(self) -> Budget:
+        return QUICK_BUDGET if self.quick else DEFAULT_BUDGET
 
 
 def _md_table(rows: list[dict]) -> str:
@@ -51,50 +113,119 @@ def _md_table(rows: list[dict]) -> str:
 # Each section runs one experiment and returns (stem, title, text, rows); it writes
 # `<stem>.png` itself, and `main` writes `<stem>.csv` and the report.
 
-def _compare(out, quiet):
+COMPARE_EPS = 1e-2
+
+PRACTICAL_STEP = {"pga": 1.0, "softmax-pg": 1.0, "log-barrier-pg": 1.0}
+"""The practical step of the methods whose theorems prescribe 1/β, β a worst-case smoothness
+constant (η ≈ 1e-4 at γ = 0.9): the unit step, NPG's step here and the largest Mei et al.'s
+Θ(1/t) lower bounds for softmax PG cover (η ∈ (0, 1]). Chosen by that rule, not tuned:
+on the demo's MDP η = 0.1 and η = 10 are stable too (V rises monotonically) and take about
+10× more and 5–10× fewer iterations to ε."""
+
+# The theorem's step of the methods without a free one, as the table shows it.
+_STEP_RULE = {"cpi": "(1−γ)𝔸/(4R)", "policy-iteration": "none", "value-iteration": "none"}
+
+
+def _exact_row(mdp, algo: str, theorem: dict, res: dict, iters: int) -> tuple[dict, bool]:
+    """One row of the exact-methods table: `theorem` (the compare row at the theorem's step)
+    beside the same method at its practical step; and whether V^{π_t}(ρ) never fell along
+    the practical run (True where it is the theorem's run)."""
+    import numpy as np
+
+    from pglab.theory.driver import iterations_to_eps
+    from pglab.theory.experiments import run_method
+
+    step, practical_gaps, monotone = theorem["step_size"], None, True
+    if algo in PRACTICAL_STEP:
+        step = PRACTICAL_STEP[algo]
+        rec = run_method(mdp, algo, iters, step, tau=res["tau"], lam=res["lambda"])
+        practical_gaps = rec["gaps"]
+        monotone = bool(np.all(np.diff(rec["values"]) >= -1e-12))
+    elif algo == "cpi":
+        # CPI's α comes from its rule; at α = 1 its update π ← greedy(A^π) is policy
+        # iteration (up to ties, which PI breaks by keeping π), run from CPI's own start:
+        # the uniform policy, zero logits.
+        step = "α = 1 (policy iteration)"
+        rec = run_method(mdp, "policy-iteration", iters, init_theta=np.zeros(mdp.r.shape))
+        practical_gaps = rec["gaps"]
+    if practical_gaps is None:  # the theorem's step is the practical one
+        practical = (theorem["iterations_to_eps"], theorem["final_gap"])
+    else:
+        practical = (iterations_to_eps(practical_gaps, COMPARE_EPS), practical_gaps[-1])
+    shown = step if isinstance(step, str) else _STEP_RULE.get(algo, float(step))
+    row = {"method": algo, "theorem η": _STEP_RULE.get(algo, float(theorem["step_size"])),
+           "to ε at theorem η": theorem["iterations_to_eps"],
+           "gap at T (theorem η)": float(theorem["final_gap"]), "bound": theorem["bound"],
+           "bound's iterations to ε": float(theorem["bound_iterations"]),
+           "practical η": shown, "to ε at practical η": practical[0],
+           "gap at T (practical η)": float(practical[1])}
+    return row, monotone
+
+
+def _compare(out, quiet, budget):
     from pglab.theory.experiments import build_mdp, compare
     from pglab.theory.plots import plot_compare
 
     mdp = build_mdp("random", 10, 3, 0.9, seed=0)
+    T = budget.exact_iters
     with progress_bar("compare", quiet) as update:
-        res = compare(mdp, iters=20_000, eps=1e-2, progress=update)
+        res = compare(mdp, iters=T, eps=COMPARE_EPS, progress=update)
     res["mdp"]["name"] = "random"
     plot_compare(res, out / "compare.png")
+    with status("exact methods at a practical step", quiet):
+        rows, monotone = zip(*(_exact_row(mdp, row["method"], row, res, T)
+                               for row in res["table"]))
+    stable = ("V^{π_t}(ρ) never falls along these runs" if all(monotone) else
+              "V^{π_t}(ρ) falls somewhere along the runs of "
+              + ", ".join(r["method"] for r, m in zip(rows, monotone) if not m))
     return ("compare", "Exact methods and their bounds",
-            "Random MDP (|S| = 10, |A| = 3, γ = 0.9, seed 0), each method at the step size its "
-            "theory prescribes (entropy-npg with Cen et al.'s τ = (1−γ)ε/(4 log|A|)); dashed "
-            "lines are the theorems' bounds; the table's bound column is the theorem's "
-            "iteration count for ε = 0.01.", res["table"])
+            f"Random MDP (|S| = 10, |A| = 3, γ = 0.9, seed 0), T = {T} updates per run, "
+            f"ε = {COMPARE_EPS}. The plot and the theorem columns: each method at the step "
+            f"size its theory prescribes (entropy-npg with Cen et al.'s τ = (1−γ)ε/(4 log|A|), "
+            f"log-barrier-pg with Agarwal's λ = ε(1−γ)/(2D_∞)); dashed lines are the theorems' "
+            f"bounds, and the bound columns give the theorem's iteration count for ε. "
+            f"Iterations to ε count updates until V*(ρ) − V^{{π_t}}(ρ) ≤ ε (entropy-npg: the "
+            f"unregularised gap; — : not within T). The practical columns: pga, softmax-pg "
+            f"and log-barrier-pg, whose theorems take η = 1/β with β a worst-case smoothness "
+            f"constant, at η = 1 (the unit step, NPG's here, the largest softmax PG's Θ(1/t) "
+            f"lower bounds cover; chosen by that rule, not tuned; {stable}); their theorems "
+            f"say nothing at that η. CPI's α is set by its rule, and at α = 1 CPI is policy "
+            f"iteration (run from CPI's uniform start). npg, entropy-npg, policy and value "
+            f"iteration already run at a practical step, so their practical columns repeat "
+            f"the theorem's.", list(rows))
 
 
-def _exact_vs_sampled(out, quiet):
+def _exact_vs_sampled(out, quiet, budget):
     from pglab.theory.experiments import build_mdp, exact_vs_sampled
     from pglab.theory.plots import plot_exact_vs_sampled
 
+    seeds = tuple(range(budget.sampled_seeds))
     with status("exact vs Monte Carlo gradients", quiet):
-        res = exact_vs_sampled(build_mdp("random", 10, 3, 0.9, seed=0), iters=2000)
+        res = exact_vs_sampled(build_mdp("random", 10, 3, 0.9, seed=0),
+                               iters=budget.sampled_iters, seeds=seeds)
     plot_exact_vs_sampled(res, out / "exact_vs_sampled.png")
     return ("exact_vs_sampled", "Exact vs Monte Carlo gradients",
-            "The same MDP: softmax PG with exact gradients against REINFORCE (reward-to-go, "
-            "per-state baseline), both at η = 0.1, and closed-form NPG against NPG with the "
-            "Fisher estimated from the same rollouts, both at η = 0.01 (at 0.1 the noisy "
-            "natural step collapses rarely sampled actions); 16 episodes of 100 steps per "
-            "iteration, 3 seeds (band: range).", res["table"])
+            f"The same MDP: softmax PG with exact gradients against REINFORCE (reward-to-go, "
+            f"per-state baseline), both at η = 0.1, and closed-form NPG against NPG with the "
+            f"Fisher estimated from the same rollouts, both at η = 0.01 (at 0.1 the noisy "
+            f"natural step collapses rarely sampled actions); 16 episodes of 100 steps per "
+            f"iteration, {budget.sampled_iters} iterations, {len(seeds)} seeds (band: range).",
+            res["table"])
 
 
-def _two_state(out, quiet):
+def _two_state(out, quiet, budget):
     from pglab.theory import paths
 
     with status("two-state problem", quiet):
-        res = paths.two_state_comparison((0.01, 0.1, 1.0), 100_000, mu="rho")
+        res = paths.two_state_comparison((0.01, 0.1, 1.0), budget.two_state_iters, mu="rho")
     paths.plot_two_state(res, out / "two_state.png")
     return ("two_state", "Vanilla vs natural gradient: the two-state problem",
-            "Stay/switch MDP, γ = 0.99, ρ = δ_{s1}, from π(stay|s1) = π(switch|s2) = 0.95. "
-            "Softmax PG collapses onto the plateau; NPG is done in a few steps.",
-            paths.table_rows(res))
+            f"Stay/switch MDP, γ = 0.99, ρ = δ_{{s1}}, from π(stay|s1) = π(switch|s2) = 0.95, "
+            f"{budget.two_state_iters} updates. Softmax PG collapses onto the plateau; NPG is "
+            f"done in a few steps.", paths.table_rows(res))
 
 
-def _lqr(out, quiet):
+def _lqr(out, quiet, budget):
     from pglab.theory import lqr
 
     res = lqr.lqr_comparison(lqr.ScalarLQR(), -0.2, 1.0, 0.05)
@@ -105,11 +236,13 @@ def _lqr(out, quiet):
             lqr.table_rows(res))
 
 
-def _hard(out, quiet):
+def _hard(out, quiet, budget):
     from pglab.theory import hard
 
     with status("hard instance", quiet) as say:
-        rows = hard.hard_study((6, 8, 10), progress=say)
+        rows = hard.hard_study(budget.hard_chain_lengths,
+                               sweep_num_states=budget.hard_sweep_states,
+                               validate=budget.hard_validate, progress=say)
     hard.plot_hard(rows, out / "hard.png")
     return ("hard", "Softmax PG can take exponential time (Li et al.)",
             "Iterations of softmax PG (η = 0.99(1−γ)²/5, from the gradient flow) and NPG "
@@ -117,49 +250,70 @@ def _hard(out, quiet):
             "regime and at |S| ≈ 50(1−γ)⁻⁶.", hard.table_rows(rows))
 
 
-DEEP_STEPS, DEEP_SEEDS = 5_000, (0, 1)
-ONPOLICY_STEPS = 15_000
+DEEP_SEEDS = (0, 1)
 
 
-def _td3_vs_td3_ald(out, quiet):
+def _final_returns(run_dirs) -> list[float]:
+    """Each seed's return at the last evaluation all seeds reached."""
+    from pglab.results import load_eval
+
+    curves = [load_eval(d) for d in run_dirs]
+    n = min(len(c["step"]) for c in curves)
+    return [float(c["return_mean"][n - 1]) for c in curves]
+
+
+def _deep_row(algo, groups, wall_s) -> dict:
+    from pglab.results import learning_curve
+
+    steps, mean, std = learning_curve(groups[algo])
+    return {"agent": algo, "seeds": len(groups[algo]), "env steps per seed": int(steps[-1]),
+            "final return": float(mean[-1]), "± std": float(std[-1]),
+            "per seed": ", ".join(f"{r:.1f}" for r in _final_returns(groups[algo])),
+            "best mean return": float(mean.max()), "wall s": round(wall_s, 1)}
+
+
+def _td3_vs_td3_ald(out, quiet, budget):
     import dataclasses
     import shutil
 
     from pglab.agents import agent_config
-    from pglab.results import learning_curve, plot_learning_curves
+    from pglab.results import plot_learning_curves
     from pglab.training.offpolicy import train
     from pglab.training.spec import LoopConfig, RunSpec, run_dirs
 
-    loop = LoopConfig(steps=DEEP_STEPS, learning_starts=1_000, eval_every=1_000,
-                      eval_episodes=3, log_every=1_000)
+    b = budget
+    loop = LoopConfig(steps=b.offpolicy_steps, learning_starts=b.offpolicy_warmup,
+                      eval_every=b.offpolicy_eval_every, eval_episodes=3,
+                      log_every=b.offpolicy_eval_every)
     groups, rows = {}, []
     for algo in ("td3", "td3-ald"):
         cfg = dataclasses.replace(agent_config(algo), actor_hidden=(64, 64),
                                   critic_hidden=(64, 64))
         spec = RunSpec(algo, "Pendulum-v1", DEEP_SEEDS, out / "runs" / algo, cfg, loop)
         shutil.rmtree(spec.out, ignore_errors=True)  # the demo shows today's code, always
+        t0 = time.perf_counter()
         train(spec, quiet=quiet)
         groups[algo] = run_dirs(spec)
-        steps, mean, std = learning_curve(groups[algo])
-        rows.append({"agent": algo, "actor optimiser": cfg.actor_optimizer,
-                     "exploration": cfg.exploration, "final return": float(mean[-1]),
-                     "± std": float(std[-1]), "best mean return": float(mean.max())})
+        rows.append({**_deep_row(algo, groups, time.perf_counter() - t0),
+                     "actor optimiser": cfg.actor_optimizer, "exploration": cfg.exploration})
     plot_learning_curves(groups, out / "td3_vs_td3_ald.png",
                          title=f"Pendulum-v1, {len(DEEP_SEEDS)} seeds (band: ± ½ std)")
     return ("td3_vs_td3_ald", "Deep agents: TD3 vs TD3-ALD on Pendulum-v1",
             f"TD3 (Adam actor, Gaussian action noise σ = 0.1) against TD3-ALD (the same TD3 "
             f"with the annealed RMSProp-preconditioned Langevin actor, β = 1e-4, r = 0.25, "
-            f"no action noise); (64, 64) networks, {DEEP_STEPS} env steps after 1000 random "
-            f"ones, evaluation every 1000 steps over 3 noiseless episodes, seeds "
-            f"{', '.join(map(str, DEEP_SEEDS))} trained together by one vmapped update. Run "
-            f"directories are under runs/.", rows)
+            f"no action noise); (64, 64) networks, {b.offpolicy_steps} env steps of which the "
+            f"first {b.offpolicy_warmup} are random, evaluation every "
+            f"{b.offpolicy_eval_every} steps over 3 noiseless episodes, seeds "
+            f"{', '.join(map(str, DEEP_SEEDS))} trained together by one vmapped update. Final "
+            f"return: the last evaluation, mean ± std over the seeds; wall s: both seeds' "
+            f"training, compilation included. Run directories are under runs/.", rows)
 
 
-def _nac_lqr(out, quiet):
+def _nac_lqr(out, quiet, budget):
     from pglab.agents.nac import nac_vs_reinforce, plot_nac_vs_reinforce
 
     with status("eNAC vs REINFORCE on the scalar LQR", quiet):
-        result = nac_vs_reinforce()
+        result = nac_vs_reinforce(iterations=budget.nac_iterations)
     plot_nac_vs_reinforce(result, out / "nac_lqr.png")
     rows = [{"method": name, "steps": len(run.k) - 1, "final k": float(run.k[-1]),
              "final σ": float(run.sigma[-1]), "k*": float(result.k_star)}
@@ -171,16 +325,18 @@ def _nac_lqr(out, quiet):
             "and stops short of k* (Peters & Schaal 2008; theory.md §7).", rows)
 
 
-def _ppo_vs_trpo(out, quiet):
+def _ppo_vs_trpo(out, quiet, budget):
     import dataclasses
     import shutil
 
     from pglab.agents import agent_config
-    from pglab.results import learning_curve, plot_learning_curves
+    from pglab.results import plot_learning_curves
     from pglab.training import train
     from pglab.training.spec import OnPolicyLoopConfig, RunSpec, run_dirs
 
-    loop = OnPolicyLoopConfig(steps=ONPOLICY_STEPS, eval_every=5_000, eval_episodes=3)
+    b = budget
+    loop = OnPolicyLoopConfig(steps=b.onpolicy_steps, eval_every=b.onpolicy_eval_every,
+                              eval_episodes=3)
     # PPO with rl-baselines3-zoo's CartPole settings; TRPO with its defaults.
     configs = {"ppo": dict(n_envs=8, n_steps=32, minibatch_size=256, gae_lambda=0.8,
                            gamma=0.98, epochs=20, lr=1e-3), "trpo": dict(n_steps=512)}
@@ -189,26 +345,27 @@ def _ppo_vs_trpo(out, quiet):
         cfg = dataclasses.replace(agent_config(algo), **changes)
         spec = RunSpec(algo, "CartPole-v1", DEEP_SEEDS, out / "runs" / algo, cfg, loop)
         shutil.rmtree(spec.out, ignore_errors=True)
+        t0 = time.perf_counter()
         train(spec, quiet=quiet)
         groups[algo] = run_dirs(spec)
-        steps, mean, std = learning_curve(groups[algo])
-        rows.append({"agent": algo, "final return": float(mean[-1]), "± std": float(std[-1]),
-                     "best mean return": float(mean.max())})
+        rows.append(_deep_row(algo, groups, time.perf_counter() - t0))
     plot_learning_curves(groups, out / "ppo_vs_trpo.png",
                          title=f"CartPole-v1, {len(DEEP_SEEDS)} seeds (band: ± ½ std)")
     return ("ppo_vs_trpo", "On-policy agents: PPO vs TRPO on CartPole-v1",
             f"PPO (clipped surrogate; rl-zoo's CartPole settings: 8 envs × 32 steps, 20 epochs) "
             f"against TRPO (δ = 0.01, 10 CG iterations, backtracking line search; 512-step "
-            f"rollouts); {ONPOLICY_STEPS} env steps, evaluation every 5000 steps over 3 "
-            f"deterministic episodes, seeds {', '.join(map(str, DEEP_SEEDS))} trained together. "
-            f"500 is the maximum return.", rows)
+            f"rollouts); {b.onpolicy_steps} env steps, evaluation every "
+            f"{b.onpolicy_eval_every} steps over 3 deterministic episodes, seeds "
+            f"{', '.join(map(str, DEEP_SEEDS))} trained together. 500 is the maximum return. "
+            f"Final return: the last evaluation, mean ± std over the seeds (each seed's in "
+            f"'per seed'); wall s: both seeds' training, compilation included.", rows)
 
 
-def _bandit(out, quiet):
+def _bandit(out, quiet, budget):
     from pglab.bandit_study import bandit_study, plot_bandit
 
     with status("continuous bandit: Langevin actor vs action noise", quiet):
-        study = bandit_study(seeds=20)
+        study = bandit_study(seeds=budget.bandit_seeds, steps=budget.bandit_steps)
     plot_bandit(study, out / "bandit.png")
     cfg = study["config"]
     rows = [{"strategy": name, "seeds": len(study["seeds"]),
@@ -222,7 +379,7 @@ def _bandit(out, quiet):
             f"collected action and an RMSProp actor settles on the local maximum; the "
             f"preconditioned Langevin actor (β = {cfg['beta']}, annealed t^(−{cfg['anneal_r']})) "
             f"collects with the unperturbed action and explores through its own update. "
-            f"{cfg['steps']} steps, 20 seeds.", rows)
+            f"{cfg['steps']} steps, {len(study['seeds'])} seeds.", rows)
 
 
 SECTIONS = (_compare, _exact_vs_sampled, _two_state, _lqr, _nac_lqr, _hard, _bandit,
@@ -236,16 +393,20 @@ def main(cfg: Demo) -> int:
     sections, timings = [], {}
     for section in SECTIONS:
         t0 = time.perf_counter()
-        stem, title, text, rows = section(out, cfg.quiet)
+        stem, title, text, rows = section(out, cfg.quiet, cfg.budget)
         write_csv(rows, out / f"{stem}.csv")
         timings[stem] = time.perf_counter() - t0
         sections.append((title, text, f"{stem}.png", rows))
         if not cfg.quiet:
             console.print(f"[bold]demo[/]: {title} ({timings[stem]:.0f} s)")
 
+    command = f"pglab demo --out {out}" + (" --quick" if cfg.quick else "")
     lines = ["# pglab demo", "",
-             f"Made by `pglab demo --out {out}` in {sum(timings.values()):.0f} s "
+             f"Made by `{command}` in {sum(timings.values()):.0f} s "
              f"({', '.join(f'{k} {v:.0f} s' for k, v in timings.items())}).", ""]
+    if cfg.quick:
+        lines += ["The quick budget: a check that every section runs, not the demo's "
+                  "results (run `pglab demo` for those).", ""]
     for title, text, png, table in sections:
         lines += [f"## {title}", "", text, "", f"![{title}]({png})", "", _md_table(table), ""]
     atomic_write(out / "report.md", "\n".join(lines))
