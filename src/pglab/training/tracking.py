@@ -165,8 +165,10 @@ class WandbTracker:
     each CSV, read before the resumed loop drops the rows past its checkpoint, is the last
     step W&B holds of that kind: rows up to it are not sent again, and the env-step
     sequence W&B holds has no duplicates (the rows the loop recomputes up to there are the
-    same numbers with an exact resume). W&B's mode, directory and credentials are its own
-    settings (``WANDB_MODE=offline``, ``WANDB_DIR``, ``wandb login``).
+    same numbers with an exact resume). A resume that names another project starts a new
+    W&B run there, sent every row from the resumed checkpoint on. W&B's mode, directory and
+    credentials are its own settings (``WANDB_MODE=offline``, ``WANDB_DIR``,
+    ``wandb login``).
     """
 
     def __init__(self, project: str, group: str | None, run_dir: Path, seed: int):
