@@ -2,10 +2,11 @@
 env steps, for n_envs 1, 4, 8 with gradient_steps = n_envs (one update per env step, as
 with one env) and gradient_steps = 1 (one update per vector step: n_envs times fewer).
 
-HalfCheetah-v5, TD3's defaults (`pglab train --algo td3`: actor and critics 400-300, batch
-100, 10 000 uniformly random warm-up steps, Gaussian noise σ = 0.1), ``--seeds`` seeds
-vmapped in one process, ``--steps`` env steps per seed. The return is the final evaluation
-(10 deterministic episodes seeded seed + 100, after the last step), mean ± std over seeds.
+HalfCheetah-v5, TD3 as in `offpolicy_speed.py` (actor and critics (64, 64) tanh, batch 100,
+10 000 uniformly random warm-up steps, TD3's defaults otherwise: Gaussian noise σ = 0.1,
+policy delay 2), ``--seeds`` seeds vmapped in one process, ``--steps`` env steps per seed.
+The return is the final evaluation (10 deterministic episodes seeded seed + 100, after the
+last step), mean ± std over seeds.
 The rate is env steps per second per seed over the steps after the warm-up (between the
 train.csv rows at ``learning_starts`` and at the end, so the evaluations at 0 and at the
 end fall outside it), updates included; each configuration first trains a short untimed
@@ -21,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import json
 import os
 import tempfile
@@ -30,6 +32,8 @@ from pathlib import Path
 import numpy as np
 
 ENV_ID = "HalfCheetah-v5"
+HIDDEN = (64, 64)
+BATCH = 100
 CONFIGS = ((1, 1), (4, 4), (4, 1), (8, 8), (8, 1))   # (n_envs, gradient_steps)
 
 
@@ -40,8 +44,10 @@ def spec(out: Path, steps: int, seeds: tuple[int, ...], n_envs: int, gradient_st
 
     loop = LoopConfig(steps=steps, n_envs=n_envs, gradient_steps=gradient_steps,
                       eval_every=steps, log_every=1000, **loop_fields)
-    return RunSpec(algo="td3", env_id=ENV_ID, seeds=seeds, out=out, agent=agent_config("td3"),
-                   loop=loop, cpu="none")
+    agent = dataclasses.replace(agent_config("td3"), actor_hidden=HIDDEN, critic_hidden=HIDDEN,
+                                activation="tanh", batch_size=BATCH)
+    return RunSpec(algo="td3", env_id=ENV_ID, seeds=seeds, out=out, agent=agent, loop=loop,
+                   cpu="none")
 
 
 def compile_first(seeds: tuple[int, ...], n_envs: int, g: int) -> None:
@@ -58,7 +64,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--out", type=Path, required=True, help="directory of the runs")
     parser.add_argument("--steps", type=int, default=30_000, help="env steps per seed")
-    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0])
     args = parser.parse_args()
     from pglab.training.offpolicy import train
 
@@ -80,8 +86,8 @@ def main() -> None:
         rate = (args.steps - ls) / (wall[args.steps] - wall[ls])
         finals = np.array([d["final_return_mean"] for d in done])
         rows.append((n_envs, g, g / n_envs, done[0]["update_count"], rate, finals))
-    print(f"\n{ENV_ID}, TD3 defaults, {args.steps} env steps per seed (warm-up "
-          f"{s.loop.learning_starts}), seeds {', '.join(map(str, seeds))} vmapped in one "
+    print(f"\n{ENV_ID}, TD3 {HIDDEN} tanh, batch {BATCH}, {args.steps} env steps per seed "
+          f"(warm-up {s.loop.learning_starts}), seeds {', '.join(map(str, seeds))} in one "
           f"process; os.cpu_count()={os.cpu_count()}, load average "
           f"{os.getloadavg()[0]:.1f}\n")
     print("| n_envs | gradient_steps | updates per env step | updates per seed | "

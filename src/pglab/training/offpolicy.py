@@ -174,8 +174,7 @@ def _programs(algo: str, cfg: Any, obs_dim: int, act_dim: int) -> Programs:
 
 class SubEnvNoise:
     """A lane's action noise: one process per sub-env (OU noise remembers its episode, so
-    each sub-env's restarts with that sub-env's episodes). Sub-env 0's process is seeded as
-    a one-env run's, the others with [seed, i]: streams no other lane or sub-env draws."""
+    each sub-env's restarts with that sub-env's episodes)."""
 
     def __init__(self, processes: list):
         self.processes = processes
@@ -226,7 +225,9 @@ class Lane:
             if loop.normalize_obs else None
         self.buffer = ReplayBuffer(self.spec.obs_dim, self.spec.act_dim,
                                    loop.buffer_size, seed=seed)
-        noise = [agent.action_noise(seed + 1 if i == 0 else [seed + 1, i], spec.agent)
+        # Sub-env 0's noise is seeded as a one-env run's; sub-env i's with [seed, 1, i], a
+        # stream no other seed, sub-env or generator of the loop draws.
+        noise = [agent.action_noise(seed + 1 if i == 0 else [seed, 1, i], spec.agent)
                  for i in range(self.n_envs)]
         self.noise = None if noise[0] is None else SubEnvNoise(noise)
         self.rng = np.random.default_rng([seed, 2])   # warm-up actions
