@@ -6,15 +6,26 @@ from __future__ import annotations
 from typing import Any, Sequence
 
 
-def train_here(spec: Any, quiet: bool = False) -> list[dict]:
-    """Train every seed of ``spec`` in this process, as one vmapped batch."""
+def loop_train(spec: Any):
+    """The ``train`` function of the loop that trains ``spec``: the compiled loop
+    (`pglab.training.compiled`) for an on-policy algorithm on a ``jax:`` env id, else the
+    host loop of the algorithm's family (off-policy algorithms on ``jax:`` ids step their
+    host view)."""
     from pglab.agents import ALGORITHMS
+    from pglab.envs.functional import JAX_PREFIX
 
-    if ALGORITHMS[spec.algo].family == "on-policy":
-        from pglab.training.onpolicy import train
-    else:
+    if ALGORITHMS[spec.algo].family == "off-policy":
         from pglab.training.offpolicy import train
-    return train(spec, quiet=quiet)
+    elif spec.env_id.startswith(JAX_PREFIX):
+        from pglab.training.compiled import train
+    else:
+        from pglab.training.onpolicy import train
+    return train
+
+
+def train_here(spec: Any, quiet: bool = False) -> list[dict]:
+    """Train every seed of ``spec`` in this process, as one vmapped batch (`loop_train`)."""
+    return loop_train(spec)(spec, quiet=quiet)
 
 
 def train_batch_here(specs: Sequence[Any], quiet: bool = False) -> list[list[dict]]:
@@ -26,5 +37,4 @@ def train_batch_here(specs: Sequence[Any], quiet: bool = False) -> list[list[dic
     if specs and ALGORITHMS[specs[0].algo].family == "off-policy":
         from pglab.training.offpolicy import train_batch
         return train_batch(specs, quiet=quiet)
-    from pglab.training.onpolicy import train
-    return [train(s, quiet=quiet) for s in specs]
+    return [loop_train(s)(s, quiet=quiet) for s in specs]
