@@ -32,6 +32,34 @@ if hasattr(os, "sched_setaffinity") and not _xdist_controller():
     _index = int(_worker[2:]) if _worker[2:].isdigit() else 0
     os.sched_setaffinity(0, {_cpus[_index % len(_cpus)]})
 
+
+def _share_compiled_programs() -> None:
+    """One persistent XLA compilation cache for the whole run, subprocesses included.
+
+    Most of the suite's time is XLA compiling the same small programs again: each test
+    builds its agent afresh (new closures miss JAX's in-memory cache), and each CLI,
+    sweep-worker and crash-harness subprocess starts empty. The on-disk cache keys on the
+    program and the compile options, so a hit is the same executable. The directory is
+    made by the process that owns the run (pytest-xdist's controller, or a plain pytest)
+    and passed down in the environment, so every worker and subprocess shares it; a fresh
+    clone starts empty, as CI does. ``JAX_COMPILATION_CACHE_DIR`` set by the caller wins.
+    """
+    import atexit
+    import shutil
+    import tempfile
+
+    if os.environ.get("PYTEST_XDIST_WORKER") or "JAX_COMPILATION_CACHE_DIR" in os.environ:
+        return
+    path = tempfile.mkdtemp(prefix="pglab-test-xla-cache-")
+    atexit.register(shutil.rmtree, path, ignore_errors=True)
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = path
+    # JAX's defaults skip programs that compile in under a second: most of the suite's.
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.1")
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
+
+
+_share_compiled_programs()
+
 import pglab  # noqa: E402
 
 # The suite runs what the `pglab` command runs: single-threaded Eigen, synchronous dispatch
