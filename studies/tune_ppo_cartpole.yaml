@@ -6,9 +6,10 @@
 #   pglab report tunes/ppo_cartpole
 #
 # The format is a sweep spec's (pglab/runner/spec.py) with one configuration and no grid,
-# plus search, objective and pruning (pglab/tune/spec.py). Each trial costs about as much
-# as `pglab train --algo ppo --env CartPole-v1 --steps 30000 --seeds 0 1` (a minute or two
-# here, most of it compiling: every trial's settings compile their own programs).
+# plus search, objective and pruning (pglab/tune/spec.py). Each trial costs what
+# `pglab train --algo ppo --env CartPole-v1 --steps 30000 --seeds 0 1` costs: about 25 s of
+# CPU here, compiling included (every trial's settings compile their own programs); the
+# first two trials of the TPE sampler (--seed 0) scored 500 and 496.
 name: ppo_cartpole
 envs: [CartPole-v1]
 seeds: [0, 1]

@@ -20,7 +20,8 @@ grid, plus the search space and the objective::
     objective:
       last_k: 3                   # a run's score: the mean of its last k evaluations
       reference: {CartPole-v1: [random, 500]}   # several envs only: see below
-    pruning: {startup_trials: 5, warmup_steps: 0}   # for --pruner median (Optuna's names)
+    pruning: {startup_trials: 5, warmup_steps: 5000}   # --pruner median (default warm-up:
+                                                       # one evaluation interval)
 
 Everything the sweep spec has is checked by the sweep's own parser (same messages: file,
 line and key). Each search entry is checked like a sweep grid: its ends (``low`` and
@@ -112,7 +113,10 @@ class TuneSpec:
     search: tuple[Param, ...]
     objective: Objective
     startup_trials: int = 5
-    warmup_steps: int = 0
+    """--pruner median: trials that complete before any is pruned (n_startup_trials)."""
+    warmup_steps: int | None = None
+    """--pruner median: steps of a trial never pruned (n_warmup_steps); None: one
+    evaluation interval, so the untrained policy's score never prunes."""
 
     @property
     def name(self) -> str:
@@ -325,8 +329,10 @@ def parse_tune(text: str, source: str = "<string>") -> TuneSpec:
     objective = _objective(where, data.get("objective"), sweep.envs)
     pruning = check_mapping(where, ("pruning",), data.get("pruning"), PRUNING_KEYS)
     startup = pruning.get("startup_trials", 5)
-    warmup = pruning.get("warmup_steps", 0)
+    warmup = pruning.get("warmup_steps")
     for key, value in (("startup_trials", startup), ("warmup_steps", warmup)):
+        if value is None and key == "warmup_steps":
+            continue
         if isinstance(value, bool) or not isinstance(value, int) or value < 0:
             raise where.error(("pruning", key), f"must be a non-negative integer, got "
                                                 f"{value!r}")

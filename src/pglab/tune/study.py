@@ -134,7 +134,7 @@ def grid_size(tune: TuneSpec) -> int:
 def make_pruner(name: str, tune: TuneSpec) -> Any:
     optuna = require_optuna()
     if name == "median":
-        warmup = tune.warmup_steps if tune.warmup_steps else tune.sweep.eval_every
+        warmup = tune.sweep.eval_every if tune.warmup_steps is None else tune.warmup_steps
         return optuna.pruners.MedianPruner(n_startup_trials=tune.startup_trials,
                                            n_warmup_steps=warmup)
     if name == "halving":
