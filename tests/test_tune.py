@@ -76,6 +76,17 @@ def test_spec_errors_name_the_file_line_and_key(tmp_path, capsys):
     assert "Traceback" not in err and not (tmp_path / "never").exists()
 
 
+def test_the_grid_sampler_takes_every_point_of_a_finite_space():
+    from pglab.tune.study import grid_points
+
+    finite = parse_tune(SPEC.replace("{type: float, low: 1.0e-4, high: 1.0e-2, log: true}",
+                                     "{type: float, low: 0.001, high: 0.003, step: 0.001}"))
+    assert [(round(p["lr"], 6), p["max_episode_steps"]) for p in grid_points(finite)] == \
+        [(0.001, 5), (0.001, 50), (0.002, 5), (0.002, 50), (0.003, 5), (0.003, 50)]
+    with pytest.raises(ValueError, match="search.lr is a continuous float range"):
+        grid_points(parse_tune(SPEC))
+
+
 def test_without_optuna_the_error_names_the_extra(monkeypatch):
     from pglab.tune.study import require_optuna
 

@@ -51,9 +51,8 @@ def tune(cfg: Tune) -> int:
         raise ValueError(f"--workers must be >= 1, got {cfg.workers}")
     spec = load_tune(cfg.spec)
     trials = cfg.trials
-    if cfg.sampler == "grid":
-        tune_study.make_sampler("grid", spec, 0)   # a continuous dimension is refused here
-        trials = min(trials, tune_study.grid_size(spec))
+    if cfg.sampler == "grid":   # a continuous dimension is refused here, before OUT exists
+        trials = min(trials, len(tune_study.grid_points(spec)))
     out = cfg.out or Path("tunes") / spec.name
     # Optuna logs every trial at INFO; pglab prints its own line per trial.
     optuna.logging.set_verbosity(optuna.logging.WARNING)
@@ -61,6 +60,8 @@ def tune(cfg: Tune) -> int:
     opened = tune_study.open_study(spec, storage, cfg.sampler, cfg.pruner, cfg.seed)
     study = opened[0]
     tune_study.check_study(spec, study)
+    if cfg.sampler == "grid":
+        tune_study.enqueue_grid(study, spec)
     tune_study.study_reference(spec, study)
     c, sw = spec.config, spec.sweep
     begun = tuple(s for s in optuna.trial.TrialState if s != optuna.trial.TrialState.WAITING)

@@ -47,7 +47,7 @@ from pglab.tune.spec import RANDOM, SpecError, TuneSpec
 
 __all__ = ["require_optuna", "SAMPLERS", "PRUNERS", "TUNE_NAME", "default_storage",
            "is_tune_dir", "read_tune_json", "open_study", "prepare", "run_workers",
-           "seed_score", "env_score", "combine", "random_score", "trial_dir", "Reporter"]
+           "grid_points", "enqueue_grid", "seed_score", "env_score", "combine", "random_score", "trial_dir", "Reporter"]
 
 SAMPLERS = ("tpe", "random", "grid")
 PRUNERS = ("median", "halving", "none")
@@ -110,25 +110,42 @@ def _storage(url: str) -> Any:
 
 
 def make_sampler(name: str, tune: TuneSpec, seed: int) -> Any:
+    """Optuna's sampler ``name``. For ``grid`` the points themselves are enqueued
+    (`enqueue_grid`): Optuna's GridSampler stops an ``optimize`` loop when its grid is done,
+    which under ask-and-tell is an error; the sampler returned then only checks that the
+    space is finite (uniform random, for a trial asked beyond the grid)."""
     optuna = require_optuna()
     if name == "tpe":
         return optuna.samplers.TPESampler(seed=seed)
     if name == "random":
         return optuna.samplers.RandomSampler(seed=seed)
     if name == "grid":
-        space = {}
-        for p in tune.search:
-            values = p.grid_values()
-            if values is None:
-                raise ValueError(f"--sampler grid needs a finite search space: search.{p.name} "
-                                 f"is a continuous float range; give it a step or choices")
-            space[p.name] = values
-        return optuna.samplers.GridSampler(space, seed=seed)
+        grid_points(tune)
+        return optuna.samplers.RandomSampler(seed=seed)
     raise ValueError(f"--sampler must be one of {', '.join(SAMPLERS)}, got {name!r}")
 
 
-def grid_size(tune: TuneSpec) -> int:
-    return math.prod(len(p.grid_values() or ()) for p in tune.search)
+def grid_points(tune: TuneSpec) -> list[dict]:
+    """Every point of a finite search space, in the spec's order (the last entry varies
+    fastest); a continuous dimension is refused."""
+    import itertools
+
+    values = {}
+    for p in tune.search:
+        v = p.grid_values()
+        if v is None:
+            raise ValueError(f"--sampler grid needs a finite search space: search.{p.name} "
+                             f"is a continuous float range; give it a step or choices")
+        values[p.name] = v
+    return [dict(zip(values, point)) for point in itertools.product(*values.values())]
+
+
+def enqueue_grid(study: Any, tune: TuneSpec) -> int:
+    """Enqueue each grid point the study does not hold yet; returns the grid's size."""
+    points = grid_points(tune)
+    for point in points:
+        study.enqueue_trial(point, skip_if_exists=True)
+    return len(points)
 
 
 def make_pruner(name: str, tune: TuneSpec) -> Any:
