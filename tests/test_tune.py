@@ -134,7 +134,7 @@ def _eval_steps(run_dir):
 # note; the report must still be written.
 @pytest.mark.filterwarnings("ignore:Target and region quantiles:UserWarning",
                             "ignore:Attempting to set identical low and high:UserWarning")
-def test_a_killed_study_resumes_its_trial_then_prunes_and_reports(tmp_path):
+def test_a_killed_study_resumes_its_trial_then_prunes_and_reports(tmp_path, capsys):
     spec = tmp_path / "tiny.yaml"
     spec.write_text(SPEC)
     out = tmp_path / "tune"
@@ -144,14 +144,13 @@ def test_a_killed_study_resumes_its_trial_then_prunes_and_reports(tmp_path):
     study = optuna.create_study(study_name="tiny", storage=storage, direction="maximize")
     for steps in (50, 50, 5):
         study.enqueue_trial({"lr": 1e-3, "max_episode_steps": steps})
-    cmd = [sys.executable, "-m", "pglab.cli", "tune", str(spec), "--trials", "3",
-           "--out", str(out), "--storage", storage, "--pruner", "median", "--quiet"]
-    # The second process reuses the first one's compiled programs from a cache on disk.
-    env = {**os.environ, "JAX_COMPILATION_CACHE_DIR": str(tmp_path / "jax-cache"),
-           "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0",
-           "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES": "0"}
+    args = ["tune", str(spec), "--trials", "3", "--out", str(out), "--storage", storage,
+            "--pruner", "median", "--quiet"]
     # SIGKILL when trial 1's seed 0 has its step-128 checkpoint and seed 1 does not yet.
-    killed = subprocess.run(cmd, env={**env, "PGLAB_FAULTS": "checkpoint.renamed@3:*trial=1/*"},
+    # The rerun, in this process, loads the killed one's compiled programs from the suite's
+    # persistent XLA cache (tests/conftest.py), where there is one.
+    killed = subprocess.run([sys.executable, "-m", "pglab.cli", *args],
+                            env={**os.environ, "PGLAB_FAULTS": "checkpoint.renamed@3:*trial=1/*"},
                             capture_output=True, text=True)
     assert killed.returncode == -signal.SIGKILL, killed.stderr
     trials = _states(storage)
@@ -160,9 +159,9 @@ def test_a_killed_study_resumes_its_trial_then_prunes_and_reports(tmp_path):
     before = (seed0 / "eval.csv").read_text().splitlines()
     assert not (seed0 / "done.json").exists()
 
-    rerun = subprocess.run(cmd, env=env, capture_output=True, text=True)
-    assert rerun.returncode == 0, rerun.stderr
-    assert "trial 1 (resumed): complete" in rerun.stderr
+    capsys.readouterr()
+    assert main(args) == 0
+    assert "trial 1 (resumed): complete" in capsys.readouterr().err
     trials = _states(storage)
     assert len(trials) == 3 and sorted(p.name for p in out.glob("trial=*")) == \
         ["trial=0", "trial=1", "trial=2"]
@@ -192,7 +191,7 @@ def test_a_killed_study_resumes_its_trial_then_prunes_and_reports(tmp_path):
     # A third run finds the study complete and touches nothing.
     mtimes = {p: p.stat().st_mtime_ns for p in out.rglob("*") if p.is_file()
               and p.name != "lock"}   # a lock file names its latest holder
-    assert main(cmd[3:]) == 0
+    assert main(args) == 0
     assert {p: p.stat().st_mtime_ns for p in mtimes} == mtimes and len(_states(storage)) == 3
 
     assert main(["report", str(out)]) == 0
