@@ -17,6 +17,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import pglab
+
 from pglab.agents import agent_config
 from pglab.envs import make_env, policy_spec
 from pglab.training import train
@@ -109,6 +111,11 @@ def test_learning_curves_equal_the_host_loops(compiled_run, host_runs):
         assert done["step"] == LOOP.steps and done["evaluations"] == 3
     a, b = (rows(compiled_run.out / f"seed={s}" / "train.csv") for s in SEEDS)
     assert a[-1]["value_loss"] != b[-1]["value_loss"]   # the seeds differ
+    # A compiled run's directory serves load_policy as a host run's does (same files).
+    policy = pglab.load_policy(compiled_run.out / "seed=1")
+    host_policy = pglab.load_policy(run_dirs(host_runs[1])[0])
+    obs = np.random.default_rng(0).normal(size=(16, 4)).astype(np.float32)
+    np.testing.assert_array_equal(policy(obs), host_policy(obs))
 
 
 def test_resume_mid_run_is_bit_identical(compiled_run, tmp_path):
@@ -143,3 +150,31 @@ def test_chunks_end_where_the_host_loop_evaluates_or_checkpoints():
     loop = dataclasses.replace(LOOP, checkpoint_every=96)
     assert chunk_schedule(6, 32, loop) == [1, 2, 3, 5]
     assert chunk_schedule(1, 32, loop) == [0]
+
+
+def test_a_callback_stops_one_seed_after_any_rollout(compiled_run, tmp_path):
+    """With callbacks the chunks are one rollout long (the same program), so a seed
+    stopped by a train.csv row finishes at that row's step, checkpointed, as in the host
+    loop, while the other seed trains on unchanged."""
+    def stop_seed_0(event):
+        return event["kind"] == "log" and event["run"].seed == 0 and event["step"] == 32
+
+    s = dataclasses.replace(compiled_run, out=tmp_path / "cb", callbacks=(stop_seed_0,))
+    train(s, quiet=True)
+    d0, d1 = (tmp_path / "cb" / f"seed={seed}" for seed in SEEDS)
+    assert [r["step"] for r in rows(d0 / "train.csv")] == ["32"]
+    assert json.loads((d0 / "done.json").read_text())["stopped_early"] is True
+    assert [st for st, _ in list_checkpoints(d0 / "checkpoints")] == [32]
+    assert rows(d1 / "train.csv") == rows(compiled_run.out / "seed=1" / "train.csv")
+
+
+def test_only_on_policy_algorithms_on_jax_ids_take_the_compiled_loop():
+    from pglab.training import compiled, offpolicy
+    from pglab.training.loops import loop_train
+
+    def pick(algo, env):
+        return loop_train(RunSpec(algo=algo, env_id=env, seeds=(0,), out="unused"))
+
+    assert pick("ppo", ENV) is compiled.train and pick("trpo", ENV) is compiled.train
+    assert pick("ppo", "CartPole-v1") is onpolicy.train
+    assert pick("td3", "jax:phys2d/Pendulum-v0") is offpolicy.train
