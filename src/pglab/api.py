@@ -84,7 +84,9 @@ def train(algo: str, env: str, *, out: str | Path, steps: int | None = None,
 
     Args:
         algo: one of `list_algorithms()`.
-        env: a gymnasium env id, e.g. ``"Hopper-v5"``.
+        env: a gymnasium env id, e.g. ``"Hopper-v5"``, or a JAX-native ``jax:`` id, e.g.
+            ``"jax:phys2d/CartPole-v1"``, on which an on-policy algorithm trains on the
+            compiled loop (`pglab.training.compiled`; README, "JAX-native envs").
         out: the run directory; with several seeds each goes to ``out/seed=S/``.
         steps: env steps per seed (default 1 000 000).
         seeds: the seeds, trained together by one vmapped update (default ``[0]``); with

@@ -138,7 +138,7 @@ class CompiledOnPolicy:
     on one functional env.
 
     States are raw (typed keys as key data, `pglab.training.group.key_codec`) and stacked
-    over seeds: ``states`` (the agent's) and ``carries`` (the envs', `init`'s docstring).
+    over seeds: ``states`` (the agent's) and ``carries`` (the envs', `_init_env`).
     ``chunk(states, carries, fractions [K], n)`` trains ``n`` ≤ K rollouts (K =
     ``max_chunk``, one compiled program for every chunk length) and returns the new states
     and carries, per rollout the update's metrics and the episode statistics train.csv
@@ -161,10 +161,12 @@ class CompiledOnPolicy:
         fenv = make_functional_env(env_id)
         self.env = fenv.env
         check_compilable(self.env, env_id, algo)
-        limits = [n for n in (max_episode_steps, fenv.max_episode_steps) if n is not None]
-        if max_episode_steps is not None and getattr(self.env, "horizon", None) is not None:
-            limits.append(self.env.horizon)   # the host env's own horizon still applies
-        self.limit = min(limits) if limits else None
+        # As in the host env: the loop's limit replaces the registered one (gymnasium's
+        # TimeLimit), a finite MDP's own horizon applies either way.
+        self.limit = fenv.max_episode_steps
+        if max_episode_steps is not None:
+            limits = [max_episode_steps, getattr(self.env, "horizon", None)]
+            self.limit = min(n for n in limits if n is not None)
         # gymnasium's envs take no params (their defaults are constants of their own).
         self.params = self.env.default_params if isinstance(self.env, ParamsFuncEnv) else None
         # The host loop's programs: the same agent, and its init for the agent states.
@@ -176,6 +178,7 @@ class CompiledOnPolicy:
 
         agent, raw, typed = self.agent, self.raw, self.typed
         self.init_envs = jax.jit(jax.vmap(self._init_env))
+
         def iteration(state, carry, fraction):
             key, carry, rollout = self._collect(state["policy"], state["key"], carry)
             new_state, metrics = agent.update(typed({**state, "key": key}), rollout, fraction)
