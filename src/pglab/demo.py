@@ -3,8 +3,9 @@
 It runs the theory experiments and a short deep-RL comparison at a scale that finishes in a
 few minutes and writes their plots, tables (CSV) and a short `report.md` under the output
 directory. `DEFAULT_BUDGET` sets every section's size; `pglab demo --quick` runs the same
-sections, plots and tables on `QUICK_BUDGET`, a smoke test of the whole tour in about a
-minute whose numbers are not the demo's findings.
+sections, plots and tables on `QUICK_BUDGET`, a smoke test of the whole tour whose numbers
+are not the demo's findings; it takes about 60 % of the default's time (measured: 115 s of
+CPU against 197 s), since both compile the same programs and compiling is most of either.
 """
 
 from __future__ import annotations
@@ -70,7 +71,8 @@ QUICK_BUDGET = Budget(
     hard_validate=False, bandit_seeds=4, bandit_steps=1000, offpolicy_steps=600,
     offpolicy_warmup=200, offpolicy_eval_every=200, onpolicy_steps=1024,
     onpolicy_eval_every=512)
-"""What `pglab demo --quick` runs: every section, plot and table, in about a minute."""
+"""What `pglab demo --quick` runs: every section, plot and table, at little more than the
+cost of compiling their programs."""
 
 
 @dataclass(frozen=True)
@@ -85,8 +87,8 @@ class Demo:
     quiet: bool = False
     """no progress display"""
     quick: bool = False
-    """every section on a small budget (about a minute): checks that the tour runs; its
-    numbers are not the demo's results"""
+    """every section on a small budget (about 60 % of the time: compiling stays): checks
+    that the tour runs; its numbers are not the demo's results"""
 
     @property
     def budget(self) -> Budget:
