@@ -12,15 +12,12 @@ def loop_train(spec: Any):
     host loop of the algorithm's family (off-policy algorithms on ``jax:`` ids step their
     host view)."""
     from pglab.agents import ALGORITHMS
-    from pglab.envs.functional import JAX_PREFIX
 
     if ALGORITHMS[spec.algo].family == "off-policy":
-        from pglab.training.offpolicy import train
-    elif spec.env_id.startswith(JAX_PREFIX):
-        from pglab.training.compiled import train
-    else:
-        from pglab.training.onpolicy import train
-    return train
+        from pglab.training import offpolicy
+        return offpolicy.train
+    from pglab.training import compiled, onpolicy
+    return compiled.train if compiled.uses_compiled_loop(spec) else onpolicy.train
 
 
 def train_here(spec: Any, quiet: bool = False) -> list[dict]:
