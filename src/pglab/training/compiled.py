@@ -20,19 +20,24 @@ SAME_STEP vector env), step for step:
   run on their own stream from ``PRNGKey(s + eval_seed_offset)``, reseeded at every
   evaluation (the protocol of `pglab.training.evaluation`), with the noiseless ``act``.
 * Truncation. A sub-env's episode is cut after ``max_episode_steps`` steps (the loop's
-  setting, else the env's time limit or horizon, as gymnasium's ``TimeLimit`` does); the
+  setting, which replaces the env's time limit as gymnasium's ``TimeLimit`` does, or that
+  limit; a finite MDP's horizon applies either way); the
   rollout keeps ``terminated`` and ``truncated`` apart and ``next_obs`` holds the true
   last observation, so GAE bootstraps a cut episode from V(s_T) as in the host loop.
-* The learning-rate fractions are computed on the host as the host loop computes them.
+* The learning-rate fractions are computed on the host as the host loop computes them,
+  and the agent states start from the host loop's own init program, seed by seed.
 
 So with observation normalisation and reward scaling off, and an env computing in
 float32 (``jax:phys2d/CartPole-v1``), the collected transitions are identical and the
 learning curves agree to the rounding of XLA's fusion of the update (tests/training/
-test_compiled_onpolicy.py). What differs by design: the running moments of observation
+test_compiled_onpolicy.py); with them on, and on the float64 LQR, to float32 rounding
+(checked by hand on phys2d/Pendulum-v0, pglab/LQR-v0, pglab/TwoState-v0). What differs by
+design: the running moments of observation
 normalisation and reward scaling, and the episode returns summed for the logs, are float32
 here (float64 in the host loop), since JAX computes in float32 unless x64 is enabled; the
 train.csv rows of one chunk are written after it, so they share its wall time and its
-steps per second; ``vectorization`` has no meaning (the envs are vmapped).
+steps per second; ``vectorization`` has no meaning (the envs are vmapped); a finite MDP
+with masked actions is refused (`check_compilable`).
 
 Callbacks see every row as in the host loop; since one may stop its seed after any
 rollout, a run with callbacks runs chunks of one rollout (the same compiled program).
