@@ -102,6 +102,21 @@ def test_parsing_keeps_none_for_options_left_out():
                                                                     None, ())
 
 
+def test_set_is_repeatable_and_later_values_win(tmp_path):
+    import tyro
+
+    from pglab.cli import help_registry
+    from pglab.training.commands import Train, run_spec_of
+
+    cfg = tyro.cli(Train, args=["--algo", "td3", "--env", "Pendulum-v1", "--out",
+                                str(tmp_path / "r"), "--set", "tau=0.01", "batch_size=64",
+                                "--set", "tau=0.02", "--set", "learning_starts=500"],
+                   config=(tyro.conf.DisallowNone,), registry=help_registry())
+    spec = run_spec_of(cfg)
+    assert (spec.agent.tau, spec.agent.batch_size, spec.loop.learning_starts) == \
+        (0.02, 64, 500)
+
+
 def test_top_level_help_says_what_the_demo_does(capsys):
     _, out, _ = run_cli(capsys, "--help")
     line = next(ln for ln in out.splitlines() if ln.strip().startswith("demo "))

@@ -189,7 +189,7 @@ def test_pglab_train_takes_the_option_and_config_json_records_it(tmp_path, capsy
     # so a rerun is the same run, not a refused one.
     out = tmp_path / "run"
     spec = run_spec_of(Train(algo="ppo", env="CartPole-v1", out=out, hyperparams="zoo",
-                             set=("epochs=3",)))
+                             set=(("epochs=3",),)))
     with claim_run_dir(out, spec.config_json(0)) as status:
         assert status == "new"
     config = json.loads((out / "config.json").read_text())

@@ -41,8 +41,10 @@ class Train:
     """Start from tuned settings for this algo and env (zoo: rl-baselines3-zoo's, for ppo, td3 and sac on MuJoCo and classic-control tasks; README lists them), applied before --config and --set, and recorded in config.json."""
     config: Path | None = None
     """YAML file of settings: agent and loop fields (flat or under agent:/loop:), and any of algo, env, preset, hyperparams, steps, seeds."""
-    set: tuple[str, ...] = ()
-    """Overrides key=value, applied after --config, e.g. --set tau=0.001 actor_hidden=[64,64]."""
+    # Repeatable: `--set a=1 --set b=2` adds up as `--set a=1 b=2` does (a plain tuple
+    # option would keep only the last flag's values, silently).
+    set: tyro.conf.UseAppendAction[tuple[tuple[str, ...], ...]] = ()
+    """Overrides key=value, applied after --config, e.g. --set tau=0.001 actor_hidden=[64,64]; repeatable, later ones win."""
     eval_every: int | None = None
     """Env steps between evaluations (default 10 000)."""
     eval_episodes: int | None = None
@@ -73,7 +75,7 @@ def run_spec_of(cfg: Train) -> Any:
                                video_every=cfg.video_every)
     return build_run_spec(cfg.algo, cfg.env, out=cfg.out, steps=cfg.steps, seed=cfg.seed,
                           seeds=cfg.seeds, preset=cfg.preset, config_file=cfg.config,
-                          assignments=cfg.set, eval_every=cfg.eval_every,
+                          assignments=tuple(a for group in cfg.set for a in group), eval_every=cfg.eval_every,
                           eval_episodes=cfg.eval_episodes, tensorboard=cfg.tensorboard,
                           cpu=cfg.cpu, hyperparams=cfg.hyperparams, wandb=cfg.wandb,
                           wandb_group=cfg.wandb_group, video_every=cfg.video_every)
