@@ -194,6 +194,8 @@ def test_off_policy_goal_env_trains_resumes_exactly_and_evaluates(tmp_path):
     run = _train_and_resume(tmp_path, "ddpg", GOAL_ID, 200, 100, config)
     spaces_json = json.loads((run.dir / "spaces.json").read_text())
     assert spaces_json["flatten"] == observation_structure(GoalReach.observation_space)
+    config = json.loads((run.dir / "config.json").read_text())
+    assert config["observation"] == {"flatten": spaces_json["flatten"]}
 
     policy = pglab.load_policy(run.dir)
     env = gymnasium.make(GOAL_ID)              # the env's own Dict observations

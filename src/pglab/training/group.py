@@ -241,15 +241,27 @@ def spaces_record(obs_dim: int, act_dim: int, discrete: bool, act_low: Any, act_
 
 
 def write_spaces(run_dir: Path, record: dict) -> None:
-    """Write ``spaces.json`` unless it already holds ``record`` (a resume rewrites nothing)."""
+    """Write ``spaces.json`` unless it already holds ``record`` (a resume rewrites nothing).
+
+    A Dict or Tuple observation the env flattens is also recorded in config.json, as
+    ``observation: {flatten: <structure>}``: what a reader of the run's settings expects
+    to find there. The env, not the run spec, decides it, so it is written once the env
+    exists and is no part of the run's identity (`pglab.training.rundir.IDENTITY_EXCLUDED`).
+    """
     path = Path(run_dir) / SPACES_NAME
     text = json.dumps(record, sort_keys=True)
     try:
-        if path.read_text() == text:
-            return
+        unchanged = path.read_text() == text
     except OSError:
-        pass
-    atomic_write(path, text)
+        unchanged = False
+    if not unchanged:
+        atomic_write(path, text)
+    if "flatten" in record:
+        config = Path(run_dir) / "config.json"
+        on_disk = read_json(config)
+        if on_disk.get("observation") != {"flatten": record["flatten"]}:
+            atomic_write(config, json.dumps({**on_disk, "observation":
+                                             {"flatten": record["flatten"]}}, indent=2) + "\n")
 
 
 class RunGroup:

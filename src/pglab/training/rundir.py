@@ -50,7 +50,7 @@ ONPOLICY_TRAIN_COLUMNS = ("step", "iteration", "episodes", "episode_return_mean"
                           "grad_norm", "surrogate_improvement", "line_search_accepted",
                           "step_fraction", "steps_per_second", "wall_time")
 # Keys of config.json that may differ between the run on disk and a rerun of it.
-IDENTITY_EXCLUDED = ("versions", "created", "steps", "wandb", "video_every")
+IDENTITY_EXCLUDED = ("versions", "created", "steps", "wandb", "video_every", "observation")
 
 
 def versions() -> dict[str, str]:
