@@ -19,7 +19,7 @@ demo: $(STAMP)
 	$(BIN)/pglab demo --out demo-output
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -n 2 -q --durations=30
+	$(BIN)/python -m pytest -n 2 --dist worksteal -q --durations=30
 
 # The API reference from the docstrings (mkdocs.yml: mkdocstrings), into docs/_build/. --strict
 # fails the build on a broken cross-reference or a documented parameter the signature

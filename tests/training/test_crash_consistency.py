@@ -5,8 +5,9 @@ the files of an uninterrupted run, bit for bit (`pglab.crashtest`). A killed swe
 workers must die with it. A full disk or a permission error in the same windows stops the
 run with one message naming the file, and the rerun completes.
 
-This is the CI share (27 aimed kills, 10 random ones, 2 sweeps);
-``make benchmark-crash`` runs the long version (benchmarks/crash_kills.py).
+This is the CI share (21 aimed kills, 10 random ones, 2 sweeps): one or two kills per kind of
+point; ``make benchmark-crash`` runs the long version (benchmarks/crash_kills.py): every hit of
+every fault point.
 """
 
 import re
@@ -24,13 +25,9 @@ AIMED = [
     Case("td3", "checkpoint.file@1"),
     Case("td3", "checkpoint.complete@1"),
     Case("td3", "checkpoint.renamed@1", checkpointed=True),
-    Case("td3", "checkpoint.file@5", checkpointed=True),
     Case("td3", "prune.aside@1", checkpointed=True),
     Case("td3", "prune.deleting@2", checkpointed=True),
-    Case("td3", "csv.append@3:train.csv", checkpointed=True),
-    Case("td3", "checkpoint.complete@4", checkpointed=True),
     Case("td3", "checkpoint.renamed@4", checkpointed=True),     # the last one, before its prune
-    Case("td3", "prune.aside@2", checkpointed=True),
     Case("td3", "atomic-write@1:done.json", checkpointed=True),
     # ... and resuming one: truncating its CSVs, replacing a damaged checkpoint of the
     # step it resumes to, reopening a finished run for a longer budget
@@ -43,9 +40,7 @@ AIMED = [
     Case("td3x2", "checkpoint.renamed@2:seed=1/*", checkpointed=True),
     # on-policy PPO (checkpoints at 128 … 512; two files each)
     Case("ppo", "checkpoint.file@3", checkpointed=True),
-    Case("ppo", "checkpoint.complete@2", checkpointed=True),
     Case("ppo", "prune.deleting@1", checkpointed=True),
-    Case("ppo", "prune.deleting@4", checkpointed=True),
     Case("ppo", "csv.append@2:train.csv", checkpointed=True),
     Case("ppo", "atomic-write@1:train.csv", "killed:checkpoint.renamed@2", True),
     Case("ppo", "atomic-write@1:done.json", checkpointed=True),
@@ -71,7 +66,7 @@ def test_kills_at_named_points_leave_every_run_resumable_to_the_same_result(harn
     # The kills came where they were aimed, and those meant to find checkpoints found them.
     for o in outcomes:
         assert o.fired == o.case.rule.split(":")[0].split("@")[0], (o.case.label, o.fired)
-    assert sum(bool(o.checkpoints) for o in outcomes) >= 18
+    assert sum(bool(o.checkpoints) for o in outcomes) >= 12
 
 
 @pytest.mark.slow
