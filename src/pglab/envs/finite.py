@@ -158,6 +158,13 @@ class FiniteMDPEnv(gym.Env):
         self._s: int | None = None
         self._t = 0
 
+    def sampling_tables(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The arrays this env samples from: the transition and start CDFs (inverse-CDF
+        sampling, last entry exactly 1), the rewards r[s, a] and the action mask, all as
+        float64/bool numpy arrays. A twin that must draw the same index from the same
+        uniform (`pglab.envs.functional`) uses these rather than recomputing them."""
+        return self._P_cdf, self._rho_cdf, self._r, self._mask
+
     # --- the pglab.envs.state convention: the current state and the step count ---
     def get_state(self) -> dict:
         """The current state index (None before the first reset) and the steps taken."""

@@ -138,9 +138,8 @@ class FiniteMDPFunctional(ParamsFuncEnv):
         self.mdp, self.gamma, self.horizon = twin.mdp, twin.gamma, twin.horizon
         self.observation_space = twin.observation_space
         self.action_space = twin.action_space
-        # The twin's own CDFs, so both draw the same index from the same u. They are private
-        # attributes of FiniteMDPEnv; computing them again here could round differently.
-        self._params = FiniteMDPParams(twin._P_cdf, twin._rho_cdf, twin._r, twin._mask)
+        # The twin's own CDFs, so both draw the same index from the same u.
+        self._params = FiniteMDPParams(*twin.sampling_tables())
         super().__init__()
 
     def get_default_params(self, **kwargs) -> FiniteMDPParams:
