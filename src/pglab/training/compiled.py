@@ -82,7 +82,7 @@ from pglab.training.group import (Member, RunGroup, checkpoint_files, host_metri
                                   load_checkpoints, require_tensorboard,
                                   spaces_record, stack_lanes, train_pending)
 from pglab.training.rundir import EVAL_COLUMNS, ONPOLICY_TRAIN_COLUMNS, CSVLog
-from pglab.training.onpolicy import programs as onpolicy_programs
+from pglab.training.onpolicy import programs as onpolicy_programs, rollout_boundary
 from pglab.training.spec import RunSpec, run_dirs
 
 __all__ = ["uses_compiled_loop", "train", "CompiledOnPolicy", "compiled_programs",
@@ -574,7 +574,7 @@ class CompiledGroup:
     def train(self, quiet: bool) -> list[dict]:
         """Chunks of rollouts → rows, evaluating and checkpointing where the host loop
         does; returns each seed's summary."""
-        loop, run, stops, batch = self.loop, self.run, self.run.stops, self.batch
+        run, batch = self.run, self.batch
         if self.start == 0:
             self.evaluate(0)
         total = self.n_iterations * batch
@@ -587,20 +587,10 @@ class CompiledGroup:
                 last = it if one_by_one else next(e for e in self.ends if e >= it)
                 self.train_chunk(it, last)
                 step, prev = (last + 1) * batch, last * batch
-                final = last == self.n_iterations - 1
-                if final or step // loop.eval_every > prev // loop.eval_every:
-                    self.evaluate(step)
-                checkpointed = final or \
-                    step // loop.checkpoint_interval > prev // loop.checkpoint_interval
-                if checkpointed:
-                    self.checkpoint(step)
-                newly = stops.newly_stopped()
-                if newly:   # a callback stopped these seeds: checkpoint and finish them
-                    if not checkpointed:
-                        self.checkpoint(step, newly)
-                    run.finish_early(newly, step, iterations=last + 1)
+                done = rollout_boundary(self, step, prev, last == self.n_iterations - 1,
+                                        last + 1)
                 progress(step, eval=run.last_eval)
-                if stops.all_stopped():
+                if done:
                     break
                 it = last + 1
         return run.finish(total, iterations=self.n_iterations)

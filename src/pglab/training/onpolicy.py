@@ -44,7 +44,7 @@ from pglab.training.group import (Member, RunGroup, checkpoint_files, host_metri
 from pglab.training.rundir import EVAL_COLUMNS, ONPOLICY_TRAIN_COLUMNS, CSVLog
 from pglab.training.spec import RunSpec, run_dirs
 
-__all__ = ["train", "programs", "OnPolicyPrograms", "Lane", "OnPolicyGroup"]
+__all__ = ["train", "programs", "rollout_boundary", "OnPolicyPrograms", "Lane", "OnPolicyGroup"]
 
 
 # ---------------------------------------------------------------------------------------
@@ -93,6 +93,28 @@ class OnPolicyPrograms:
 
 
 @functools.lru_cache(maxsize=8)
+
+def rollout_boundary(trainer: Any, step: int, prev: int, final: bool, iterations: int) -> bool:
+    """What both on-policy loops (host, and `pglab.training.compiled`) do after the rollouts
+    ending at env step ``step`` (the previous boundary at ``prev``): evaluate and checkpoint
+    at the first boundary past each multiple of their intervals (and at the end), then
+    checkpoint and finish the seeds a callback stopped. ``trainer`` has ``loop``, ``run``
+    (its `RunGroup`), ``evaluate(step)`` and ``checkpoint(step, only=None)``. Returns
+    whether every seed has stopped."""
+    loop, run = trainer.loop, trainer.run
+    if final or step // loop.eval_every > prev // loop.eval_every:
+        trainer.evaluate(step)
+    checkpointed = final or step // loop.checkpoint_interval > prev // loop.checkpoint_interval
+    if checkpointed:
+        trainer.checkpoint(step)
+    newly = run.stops.newly_stopped()
+    if newly:   # a callback stopped these seeds: checkpoint and finish them
+        if not checkpointed:
+            trainer.checkpoint(step, newly)
+        run.finish_early(newly, step, iterations=iterations)
+    return run.stops.all_stopped()
+
+
 def programs(algo: str, cfg: Any, obs_dim: int, action: ActionSpec) -> OnPolicyPrograms:
     return OnPolicyPrograms(algo, cfg, obs_dim, action)
 
@@ -321,7 +343,7 @@ class OnPolicyGroup:
     def train(self, quiet: bool) -> list[dict]:
         """Rollout → update → log, evaluating and checkpointing at the first rollout boundary
         past each multiple of their intervals; returns each lane's summary."""
-        loop, run, stops, batch = self.loop, self.run, self.run.stops, self.batch
+        run, batch = self.run, self.batch
         if self.start == 0:
             self.evaluate(0)
         total = self.n_iterations * batch
@@ -333,20 +355,9 @@ class OnPolicyGroup:
                 metrics = self.update(it)
                 step, prev = (it + 1) * batch, it * batch
                 run.log(step, metrics, iteration=it + 1)
-                final = it == self.n_iterations - 1
-                if final or step // loop.eval_every > prev // loop.eval_every:
-                    self.evaluate(step)
-                checkpointed = final or \
-                    step // loop.checkpoint_interval > prev // loop.checkpoint_interval
-                if checkpointed:
-                    self.checkpoint(step)
-                newly = stops.newly_stopped()
-                if newly:   # a callback stopped these lanes: checkpoint and finish them
-                    if not checkpointed:
-                        self.checkpoint(step, newly)
-                    run.finish_early(newly, step, iterations=it + 1)
+                done = rollout_boundary(self, step, prev, it == self.n_iterations - 1, it + 1)
                 progress(step, eval=run.last_eval)
-                if stops.all_stopped():
+                if done:
                     break
         summaries = run.finish(total, iterations=self.n_iterations)
         for lane in self.lanes:
